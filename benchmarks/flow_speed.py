@@ -15,8 +15,12 @@ the machine; the 1-minute load average is recorded, and CPU seconds per frame to
 processes disturb far less than wall time). Rates are frames of the store per second. Goals: workers=1 >= 0.85 x bare, and
 workers=2 >= 1.6 x workers=1. Results: stdout and ``benchmarks/results/flow_speed.json``.
 
-    python benchmarks/flow_speed.py                 # sizes 84 and 128, ~2 min on 2 cores
-    python benchmarks/flow_speed.py --sizes 128 --episodes 20
+    python benchmarks/flow_speed.py                 # sizes 84 and 128, 20000 frames, ~8 min on 2 cores
+    python benchmarks/flow_speed.py --sizes 84 --episodes 60
+
+The default workload (200 episodes x 100 frames, the size of a small pretraining dataset) runs for
+10-30 s per configuration; at 6000 frames (2-3 s) the pool's start-up (spawning two interpreters,
+about 0.3 s) is a visible part of the 2-worker time.
 """
 
 from __future__ import annotations
@@ -124,7 +128,7 @@ def stage(pristine: Path, work: Path, method: str, workers: int) -> tuple[float,
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[84, 128])
-    ap.add_argument("--episodes", type=int, default=60)
+    ap.add_argument("--episodes", type=int, default=200)
     ap.add_argument("--length", type=int, default=100)
     ap.add_argument("--method", default="dis-medium", choices=[m for m in METHODS if m.startswith("dis-")])
     ap.add_argument("--repeat", type=int, default=3)

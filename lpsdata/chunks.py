@@ -18,11 +18,11 @@ from __future__ import annotations
 import json
 import os
 from collections import OrderedDict
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import zarr
-from numcodecs import Blosc
+from numcodecs import Blosc, Zstd
 
 
 class ChunkCache:
@@ -39,9 +39,15 @@ class ChunkCache:
             self._items.move_to_end(key)
         return hit
 
+    def drop(self, key: tuple[str, int]) -> None:
+        old = self._items.pop(key, None)
+        if old is not None:
+            self.bytes -= old.nbytes
+
     def put(self, key: tuple[str, int], value: np.ndarray) -> None:
         if value.nbytes > self.max_bytes:
             return
+        self.drop(key)
         self._items[key] = value
         self.bytes += value.nbytes
         while self.bytes > self.max_bytes:
@@ -52,14 +58,21 @@ class ChunkCache:
 CACHE = ChunkCache(int(float(os.environ.get("LPS_CHUNK_CACHE_MB", "1024")) * 2**20))
 
 
-class FrameReader:
-    """``reader[start:stop]`` of one frame array, by reading chunk files directly."""
+def _open_zarr(array_dir: Path, mode: str):
+    import zarr  # only for layouts this module does not read itself
 
-    def __init__(self, array_dir: str | Path, cache: ChunkCache | None = None):
-        self.dir = Path(array_dir)
-        meta_file = self.dir / "zarr.json"
-        # the metadata's mtime changes whenever the array is resized or recreated
-        self._key = f"{self.dir.resolve()}@{meta_file.stat().st_mtime_ns}"
+    return zarr.open_array(str(array_dir), mode=mode)
+
+
+_SHUFFLE = {"noshuffle": 0, "shuffle": 1, "bitshuffle": 2}
+
+
+class _Layout:
+    """The parsed ``zarr.json`` of one frame array, and whether this module handles it directly."""
+
+    def __init__(self, array_dir: Path):
+        meta_file = array_dir / "zarr.json"
+        self.mtime_ns = meta_file.stat().st_mtime_ns  # changes whenever the array is resized or recreated
         meta = json.loads(meta_file.read_text())
         self.shape = tuple(meta["shape"])
         self.dtype = np.dtype(meta["data_type"]) if meta["data_type"] != "bool" else np.dtype(bool)
@@ -68,31 +81,62 @@ class FrameReader:
         codecs = meta["codecs"]
         names = [c["name"] for c in codecs]
         enc = meta["chunk_key_encoding"]
-        simple = (
+        self.simple = (
             meta["chunk_grid"]["name"] == "regular"
             and self.chunk[1:] == self.shape[1:]
             and enc["name"] == "default"
             and enc.get("configuration", {}).get("separator", "/") == "/"
-            and names in (["bytes"], ["bytes", "blosc"])
+            and names in (["bytes"], ["bytes", "blosc"], ["bytes", "zstd"])
             and (codecs[0].get("configuration", {}).get("endian", "little") == "little" or self.dtype.itemsize == 1)
         )
-        self._blosc = Blosc() if "blosc" in names else None
-        self._zarr = None if simple else zarr.open_array(str(self.dir), mode="r")
+        self.codec = None  # the compressor, as zarr's own codecs of these names call it
+        if "blosc" in names:
+            cfg = codecs[names.index("blosc")].get("configuration", {})
+            self.codec = Blosc(
+                cname=cfg.get("cname", "lz4"),
+                clevel=int(cfg.get("clevel", 5)),
+                shuffle=_SHUFFLE.get(cfg.get("shuffle", "shuffle"), 1),
+                blocksize=int(cfg.get("blocksize", 0)),
+            )
+        elif "zstd" in names:
+            cfg = codecs[names.index("zstd")].get("configuration", {})
+            self.codec = Zstd(level=int(cfg.get("level", 0)), checksum=bool(cfg.get("checksum", False)))
+        tail = "/".join("0" for _ in self.shape[1:])
+        self._tail = f"/{tail}" if tail else ""
+
+    def chunk_path(self, array_dir: Path, i: int) -> Path:
+        return array_dir / "c" / f"{i}{self._tail}"
+
+    def decode(self, raw: bytes) -> np.ndarray:
+        buf = self.codec.decode(raw) if self.codec is not None else raw
+        return np.frombuffer(buf, dtype=self.dtype).reshape(self.chunk)
+
+    def encode(self, chunk: np.ndarray) -> bytes:
+        data = np.ascontiguousarray(chunk, self.dtype)
+        return bytes(self.codec.encode(data)) if self.codec is not None else data.tobytes()
+
+
+class FrameReader:
+    """``reader[start:stop]`` of one frame array, by reading chunk files directly."""
+
+    def __init__(self, array_dir: str | Path, cache: ChunkCache | None = None):
+        self.dir = Path(array_dir)
+        self._layout = lay = _Layout(self.dir)
+        self._key = f"{self.dir.resolve()}@{lay.mtime_ns}"
+        self.shape, self.dtype, self.chunk, self.fill = lay.shape, lay.dtype, lay.chunk, lay.fill
+        self._zarr = None if lay.simple else _open_zarr(self.dir, "r")
         self._cache = CACHE if cache is None else cache
-        self._tail = "/".join("0" for _ in self.shape[1:])
 
     def _chunk(self, i: int) -> np.ndarray:
         hit = self._cache.get((self._key, i))
         if hit is not None:
             return hit
-        path = self.dir / "c" / (f"{i}/{self._tail}" if self._tail else str(i))
         try:
-            raw = path.read_bytes()
+            raw = self._layout.chunk_path(self.dir, i).read_bytes()
         except FileNotFoundError:
             out = np.full(self.chunk, self.fill, dtype=self.dtype)
         else:
-            buf = self._blosc.decode(raw) if self._blosc is not None else raw
-            out = np.frombuffer(buf, dtype=self.dtype).reshape(self.chunk)
+            out = self._layout.decode(raw)
         if len(out) == self.chunk[0] and (i + 1) * self.chunk[0] <= self.shape[0]:
             self._cache.put((self._key, i), out)  # only whole chunks: a growing tail may change
         return out
@@ -113,3 +157,105 @@ class FrameReader:
         parts[0] = parts[0][start - c0 * n :]
         parts[-1] = parts[-1][: stop - c1 * n]
         return np.concatenate(parts)
+
+
+class FrameWriter:
+    """``writer[start:stop] = rows`` into an existing frame array, by writing chunk files directly.
+
+    For one writer process (the dataset's lock holder) that fills rows of an array whose length
+    is already set, as the flow stage does. Every chunk file is written whole to a temporary name
+    and renamed, so a kill leaves each chunk either as it was or fully updated. A chunk only
+    partly covered by a write keeps its other rows (read from disk, or from the previous write,
+    which is kept in memory). Other layouts go through zarr."""
+
+    def __init__(self, array_dir: str | Path):
+        self.dir = Path(array_dir)
+        self._layout = lay = _Layout(self.dir)
+        self.shape, self.dtype, self.chunk = lay.shape, lay.dtype, lay.chunk
+        self._zarr = None  # opened on first write when the layout is not the simple one
+        self._last: tuple[int, np.ndarray] | None = None  # the last chunk written, decoded
+        self._dirs: set[Path] = set()
+        self._key = f"{self.dir.resolve()}@{lay.mtime_ns}"
+
+    def _current(self, i: int) -> np.ndarray:
+        if self._last is not None and self._last[0] == i:
+            return self._last[1].copy()
+        try:
+            return self._layout.decode(self._layout.chunk_path(self.dir, i).read_bytes()).copy()
+        except FileNotFoundError:
+            return np.full(self.chunk, self._layout.fill, dtype=self.dtype)
+
+    def _put(self, i: int, chunk: np.ndarray | None = None, raw: bytes | None = None, atomic: bool = True) -> None:
+        path = self._layout.chunk_path(self.dir, i)
+        if path.parent not in self._dirs:
+            os.makedirs(path.parent, exist_ok=True)
+            self._dirs.add(path.parent)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp") if atomic else path
+        with open(tmp, "wb") as f:
+            f.write(self._layout.encode(chunk) if raw is None else raw)
+        if atomic:
+            os.replace(tmp, path)
+        self._last = (i, chunk) if chunk is not None else None
+        CACHE.drop((self._key, i))
+
+    def _check(self, start: int, rows: np.ndarray) -> int:
+        stop = start + len(rows)
+        if not 0 <= start <= stop <= self.shape[0] or rows.shape[1:] != self.shape[1:]:
+            raise ValueError(f"rows of shape {rows.shape} at {start} for an array of shape {self.shape}")
+        return stop
+
+    def prepare(self, start: int, rows: np.ndarray) -> PreparedRows:
+        """Encode the chunks that ``rows`` (written at ``start``) cover whole; the rest stays raw.
+        Needs no lock: workers call it and hand the result to the one writer."""
+        rows = np.asarray(rows)
+        stop = self._check(start, rows)
+        n = self.chunk[0]
+        first, end = -(-start // n), stop // n  # the chunks covered whole: [first, end)
+        if not self._layout.simple or first >= end:
+            return PreparedRows(start, {}, [(start, rows)])
+        whole = {i: self._layout.encode(rows[i * n - start : (i + 1) * n - start]) for i in range(first, end)}
+        parts = [(lo, rows[lo - start : hi - start]) for lo, hi in ((start, first * n), (end * n, stop)) if hi > lo]
+        return PreparedRows(start, whole, parts)
+
+    def write(self, prepared: PreparedRows, fresh: bool = False) -> None:
+        """Write what :meth:`prepare` made (in this process or another).
+
+        ``fresh=True`` promises that no committed row lives in the chunks the rows cover whole
+        (the flow stage: they belong to one episode that is not committed yet). Those are then
+        written in place, without the temporary file and rename: a torn one is rewritten by
+        the rerun that recomputes the episode."""
+        for i, raw in prepared.whole.items():
+            self._put(i, raw=raw, atomic=not fresh)
+        for lo, rows in prepared.parts:
+            self[lo : lo + len(rows)] = rows
+
+    def __setitem__(self, sl: slice, rows: np.ndarray) -> None:
+        start, stop, step = sl.indices(self.shape[0])
+        if step != 1:
+            raise ValueError("FrameWriter writes contiguous ranges only")
+        rows = np.asarray(rows)
+        if rows.shape != (stop - start, *self.shape[1:]):
+            raise ValueError(f"rows of shape {rows.shape} for [{start}:{stop}] of an array of shape {self.shape}")
+        if not self._layout.simple:
+            if self._zarr is None:
+                self._zarr = _open_zarr(self.dir, "r+")
+            self._zarr[start:stop] = rows
+            return
+        n = self.chunk[0]
+        for i in range(start // n, (stop - 1) // n + 1 if stop > start else start // n):
+            lo, hi = max(start, i * n), min(stop, (i + 1) * n)
+            if lo == i * n and hi == (i + 1) * n:
+                chunk = np.ascontiguousarray(rows[lo - start : hi - start], self.dtype)
+            else:
+                chunk = self._current(i)
+                chunk[lo - i * n : hi - i * n] = rows[lo - start : hi - start]
+            self._put(i, chunk)
+
+
+@dataclass
+class PreparedRows:
+    """Rows ready for :meth:`FrameWriter.write`: whole chunks already encoded, the rest raw."""
+
+    start: int
+    whole: dict[int, bytes]
+    parts: list[tuple[int, np.ndarray]]

@@ -26,8 +26,14 @@ Always read flow through :func:`read_flow` or :func:`decode_flow` so that neithe
 Progress and resumption
 -----------------------
 ``meta/flow_done_<camera>`` (E,) bool marks the episodes whose flow rows are committed. Per
-episode the single writer writes the flow rows first and sets the flag second, so a kill at any
-moment leaves at most one episode with rows but no flag, and that episode is recomputed. Every
+episode the rows are written first and the flag second, so a kill at any moment leaves at most
+a few episodes with rows but no flag, and those are recomputed. The worker that computed an
+episode writes the chunk files that lie wholly inside it (no other episode has rows there, and
+no committed row is touched); the one writer process - the holder of the dataset's lock - merges
+the chunks shared with neighbouring episodes (each rewritten whole, then renamed into place) and
+sets the flags, in episode order. Chunks are written as files of zarr's own layout
+(:mod:`lpsdata.chunks`), which keeps the writer's share of the work small enough for two workers
+to use two cores. Every
 episode is computed by a fresh OpenCV object, single-threaded, so its flow depends on its frames
 only, and a resumed run (or one with more workers) yields exactly the arrays of an uninterrupted
 one. The method, its parameters and the dtype are recorded in the dataset attribute
@@ -38,6 +44,7 @@ refused unless ``overwrite=True`` (which deletes the old flow first).
 from __future__ import annotations
 
 import collections
+import dataclasses
 import multiprocessing as mp
 import os
 import queue
@@ -406,22 +413,47 @@ def _worker_init(method: str, params: dict[str, Any], dtype: str, threads: int |
         cv2.setNumThreads(threads)
     get_method(method, **params)  # fail early in the worker too
     _WORKER.clear()
-    _WORKER.update(method=method, params=params, dtype=dtype, arrays={})
+    _WORKER.update(method=method, params=params, dtype=dtype, readers={}, encoders={})
 
 
-def _worker_episode(task: tuple[str, str, str, int, int, int]) -> tuple[int, np.ndarray]:
-    """Read one episode's frames, compute and encode its flow; returns ``(task id, raw flow)``."""
-    import zarr
+def _array_dir(store_path: str, ds_name: str, key: str) -> Path:
+    return Path(store_path) / "datasets" / ds_name / "data" / key
 
-    job, store_path, ds_name, cam, start, stop = task
-    arrays = _WORKER["arrays"]
+
+def _read_frames(task: tuple[int, str, str, str, int, int]) -> np.ndarray:
+    """The frames of one task's episode, read from the chunk files (committed rows only are
+    read, so no lock and no Store are needed; nothing is cached: each frame is read once)."""
+    from lpsdata.chunks import ChunkCache, FrameReader
+
+    _, store_path, ds_name, cam, start, stop = task
+    readers = _WORKER["readers"]
     key = (store_path, ds_name, cam)
-    if key not in arrays:  # committed rows only are read, so no lock and no Store are needed
-        path = Path(store_path) / "datasets" / ds_name / "data" / image_key(cam)
-        arrays[key] = zarr.open_array(zarr.storage.LocalStore(path, read_only=True), mode="r")
-    frames = arrays[key][start:stop]
-    flow = episode_flow(frames, _WORKER["method"], _WORKER["params"])  # a fresh object per episode
-    return job, encode_flow(flow, _WORKER["dtype"])
+    if key not in readers:
+        readers[key] = FrameReader(_array_dir(store_path, ds_name, image_key(cam)), cache=ChunkCache(0))
+    return readers[key][start:stop]
+
+
+def _encoder(task: tuple[int, str, str, str, int, int]):
+    from lpsdata.chunks import FrameWriter
+
+    _, store_path, ds_name, cam, _, _ = task
+    key = (store_path, ds_name, flow_key(cam))
+    if key not in _WORKER["encoders"]:
+        _WORKER["encoders"][key] = FrameWriter(_array_dir(store_path, ds_name, flow_key(cam)))
+    return _WORKER["encoders"][key]
+
+
+def _worker_episode(task: tuple[int, str, str, str, int, int]):
+    """Read one episode's frames, compute and encode its flow, and write the chunks that lie
+    wholly inside the episode (no other episode's rows are in them, and the episode is not
+    committed yet, so no lock is needed: a kill leaves them to be recomputed). Returns
+    ``(task id, PreparedRows)`` with only the rows of the edge chunks, which the writer merges
+    with the neighbouring episodes before it commits this one."""
+    flow = episode_flow(_read_frames(task), _WORKER["method"], _WORKER["params"])  # a fresh object per episode
+    enc = _encoder(task)
+    prepared = enc.prepare(task[4], encode_flow(flow, _WORKER["dtype"]))
+    enc.write(dataclasses.replace(prepared, parts=[]), fresh=True)
+    return task[0], dataclasses.replace(prepared, whole={})
 
 
 def _record(method: str, params: dict[str, Any], dtype: str) -> dict[str, Any]:
@@ -454,8 +486,9 @@ def compute_flow(
     """Compute ``flow_<camera>`` for every frame of the chosen datasets (default: all) and
     cameras (default: all of each dataset), resuming where an earlier run stopped.
 
-    ``workers`` processes compute (each reads its episodes' frames itself); this process is the
-    only writer, committing episodes in order. Everything is validated before anything is written.
+    ``workers`` processes compute (each reads its episodes' frames itself and writes the chunks
+    wholly inside its episode); this process merges the shared edge chunks and commits episodes
+    in order. Everything is validated before anything is written.
     Returns one :class:`FlowTarget` per (dataset, camera)."""
     from lpsdata.store import Store
 
@@ -512,14 +545,22 @@ def compute_flow(
 
         from tqdm import tqdm
 
-        handles = {(ds.name, cam): (ds.array(flow_key(cam)), ds.group["meta"][f"flow_done_{cam}"]) for ds, cam in targets}
+        from lpsdata.chunks import FrameWriter
+
+        handles = {
+            (ds.name, cam): (
+                FrameWriter(_array_dir(store_path, ds.name, flow_key(cam))),
+                FrameWriter(Path(store_path) / "datasets" / ds.name / "meta" / f"flow_done_{cam}"),
+            )
+            for ds, cam in targets
+        }
         bar = tqdm(total=total, unit="frame", desc=f"flow {method}", disable=not progress, smoothing=0.1)
         try:
-            for j, raw in _run(tasks, method, params or {}, dtype, workers):
+            for j, prepared in _run(tasks, method, params or {}, dtype, workers):
                 ds, cam, e, start, stop = jobs[j]
                 rows, flags = handles[(ds.name, cam)]
-                rows[start:stop] = raw  # 1. the rows
-                flags[e] = True  # 2. the commit flag
+                rows.write(prepared, fresh=True)  # 1. the rows (of an episode not yet committed)
+                flags[e : e + 1] = np.ones(1, bool)  # 2. the commit flag
                 rep = by_key[(ds.name, cam)]
                 rep.episodes_computed += 1
                 rep.frames_computed += stop - start
@@ -564,10 +605,10 @@ def _prepare(ds: Dataset, cam: str, record: dict[str, Any], overwrite: bool) -> 
 
 def _run(
     tasks: list[tuple[int, str, str, str, int, int]], method: str, params: dict[str, Any], dtype: str, workers: int
-) -> Iterable[tuple[int, np.ndarray]]:
+) -> Iterable[tuple[int, Any]]:
     """Results in task order, at most a few episodes ahead of the writer (memory stays flat).
 
-    One worker: a compute thread in this process, so that the caller's writes (zarr, blosc) run
+    One worker: a compute thread in this process, so that reading, encoding and the caller's writes run
     beside the OpenCV calls, which release the GIL; no transfer between processes. More: a spawn
     pool (fork is unsafe beside zarr's I/O thread) with a bounded window of tasks in flight."""
     if not tasks:
@@ -600,39 +641,52 @@ def _run(
 _DONE = object()
 
 
-def _run_thread(tasks, method: str, params: dict[str, Any], dtype: str) -> Iterable[tuple[int, np.ndarray]]:
+def _run_thread(tasks, method: str, params: dict[str, Any], dtype: str) -> Iterable[tuple[int, Any]]:
+    """One worker: a thread does nothing but the OpenCV calls (which release the GIL); this
+    thread reads the episodes ahead, encodes the results and leaves the writing to the caller."""
     threads = cv2.getNumThreads()
     _worker_init(method, params, dtype, 1)
-    results: queue.Queue = queue.Queue(maxsize=2)
+    inbox: queue.Queue = queue.Queue()
+    outbox: queue.Queue = queue.Queue()
     stop = threading.Event()
 
     def compute() -> None:
         try:
-            for t in tasks:
-                if stop.is_set():
+            while not stop.is_set():
+                item = inbox.get()
+                if item is _DONE:
                     return
-                results.put(_worker_episode(t))
-            results.put(_DONE)
+                job, frames = item
+                outbox.put((job, episode_flow(frames, method, params)))
         except BaseException as e:  # handed to the consumer, raised there
-            results.put(e)
+            outbox.put(e)
+
+    it = iter(tasks)
+    by_job = {t[0]: t for t in tasks}
+
+    def feed() -> bool:
+        t = next(it, None)
+        if t is None:
+            return False
+        inbox.put((t[0], _read_frames(t)))
+        return True
 
     th = threading.Thread(target=compute, name="lps-flow-compute", daemon=True)
     th.start()
     try:
-        while True:
-            item = results.get()
-            if item is _DONE:
-                break
+        in_flight = sum(feed() for _ in range(2))  # one computing, one waiting: never idle
+        while in_flight:
+            item = outbox.get()
             if isinstance(item, BaseException):
                 raise item
-            yield item
+            in_flight -= 1
+            in_flight += feed()
+            job, flow = item
+            yield job, _encoder(by_job[job]).prepare(by_job[job][4], encode_flow(flow, dtype))
     finally:
         stop.set()
-        while th.is_alive():  # unblock a producer waiting on a full queue
-            try:
-                results.get(timeout=0.05)
-            except queue.Empty:
-                pass
+        inbox.put(_DONE)
+        th.join()
         cv2.setNumThreads(threads)
         _WORKER.clear()
 

@@ -20,6 +20,7 @@ from cli.main import app
 from lpsdata import viz
 from lpsdata.errors import LpsError
 from lpsdata.flow import (
+    METHODS,
     compute_flow,
     decode_flow,
     encode_flow,
@@ -34,7 +35,11 @@ from lpsdata.store import Store
 from tests.factories import make_episode, make_spec, make_store
 
 ROOT = Path(__file__).resolve().parents[2]
-FAST_METHODS = ["dis-ultrafast", "dis-fast", "dis-medium", "dis-fine", "farneback"]
+# tvl1 joins wherever OpenCV's contrib module is installed (elsewhere test_method_errors checks
+# its one-line error)
+FAST_METHODS = ["dis-ultrafast", "dis-fast", "dis-medium", "dis-fine", "farneback"] + (
+    ["tvl1"] if METHODS["tvl1"].available() is None else []
+)
 
 
 def natural_image(h: int, w: int, seed: int = 0) -> np.ndarray:
@@ -80,7 +85,7 @@ def similarity(size: int, deg: float, scale: float, tx: float, ty: float) -> np.
 # dis-ultrafast 0.08, dis-medium 0.10 (benchmarks/flow_accuracy.py has the full table). The bound
 # is ~2.5x the measurement, well under the 0.5 px at which a flow field starts to point wrong
 # locally, and under 10% of the motion: a sign or axis mix-up gives an EPE of ~3-6 px.
-EPE_BOUND = {"dis-ultrafast": 0.25, "dis-fast": 0.2, "dis-medium": 0.25, "dis-fine": 0.2, "farneback": 0.25}
+EPE_BOUND = {"dis-ultrafast": 0.25, "dis-fast": 0.2, "dis-medium": 0.25, "dis-fine": 0.2, "farneback": 0.25, "tvl1": 0.25}
 
 
 @pytest.mark.parametrize("method", FAST_METHODS)
