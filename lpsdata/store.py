@@ -32,6 +32,7 @@ import polars as pl
 import zarr
 from zarr.codecs import BloscCodec
 
+from lpsdata.chunks import FrameWriter
 from lpsdata.errors import LpsError
 from lpsdata.schema import FLOW_PREFIX, FORMAT_VERSION, IMAGE_PREFIX, DatasetSpec, Episode
 
@@ -227,7 +228,10 @@ class Dataset:
             if a.shape[0] != n0:  # defensive: the store was repaired on open
                 a.resize((n0, *a.shape[1:]))
             a.resize((n1, *a.shape[1:]))
-            a[n0:n1] = block
+            # rows past the commit record: the chunk shared with committed rows is rewritten
+            # whole and renamed into place; the others hold no committed row (lpsdata/chunks.py)
+            w = FrameWriter(self.store.path / "datasets" / self.name / "data" / key)
+            w.write(w.prepare(n0, block), fresh=True)
         rows = [self._meta_values(ep) for ep, _ in todo]
         for key in META_ARRAYS:
             a = mg[key]

@@ -15,9 +15,10 @@ Pipeline, one episode in memory at a time:
    not decoded at all);
 3. a per-dataset *standardization function* (:data:`LAYOUTS`, after Octo's) maps the
    dataset's own keys to the store: action, language, success;
-4. :func:`ingest_oxe` applies the episode-length filters and appends each episode atomically
-   from one writer thread while the next one decodes (re-running resumes: episodes are keyed
-   by shard file + record index). Memory holds at most three episodes at store resolution.
+4. :func:`ingest_oxe` applies the episode-length filters and appends the episodes in atomic
+   batches from one writer thread while the next ones decode (re-running resumes: episodes are
+   keyed by shard file + record index). Memory holds one batch (at most 1024 frames or 64 MB of
+   images at store resolution) and two episodes, whatever the dataset's size.
 
 Action convention (Octo's): 7 numbers ``[dx, dy, dz, droll, dpitch, dyaw, gripper]``,
 end-effector deltas as the dataset defines them, and an *absolute* gripper in ``[0, 1]`` with
@@ -781,8 +782,8 @@ def ingest_oxe(
 class _Appender:
     """Appends episodes to one dataset from one background thread, so that decoding the next
     episode overlaps writing this one (OpenCV, blosc and file I/O release the GIL). It is still
-    the only writer of the dataset. The queue holds one episode, so memory stays bounded by
-    three episodes at store resolution: one decoding, one queued, one being written."""
+    the only writer of the dataset. The queue holds one episode and a batch is bounded (see
+    ``BATCH_FRAMES``), so memory stays bounded whatever the dataset's size."""
 
     def __init__(self, ds: Any, report: IngestReport, background: bool = True):
         self.ds = ds
@@ -794,10 +795,12 @@ class _Appender:
             self.thread = threading.Thread(target=self._run, name="lps-oxe-writer", daemon=True)
             self.thread.start()
 
-    BATCH_FRAMES = 256
-    """The writer commits episodes in batches of about this many frames (one array growth per
-    batch instead of per episode; a kill loses at most the uncommitted batch, which a re-run
-    ingests again)."""
+    BATCH_FRAMES = 1024
+    BATCH_BYTES = 64 * 2**20
+    """The writer commits episodes in batches of about this many frames, or of image bytes,
+    whichever comes first (one array growth per batch instead of per episode: with 256 frames
+    per batch the commits cost twice as much per frame; a kill loses at most the uncommitted
+    batch, which a re-run ingests again)."""
 
     def _append(self, episodes: list[Episode]) -> None:
         t0 = time.perf_counter()
@@ -814,7 +817,10 @@ class _Appender:
             episode = self.queue.get()
             if episode is not None and self.error is None:
                 pending.append(episode)
-            if pending and (episode is None or sum(e.length for e in pending) >= self.BATCH_FRAMES):
+            full = sum(e.length for e in pending) >= self.BATCH_FRAMES or (
+                sum(im.nbytes for e in pending for im in e.images.values()) >= self.BATCH_BYTES
+            )
+            if pending and (episode is None or full):
                 try:
                     self._append(pending)
                 except BaseException as e:  # handed to the main thread by raise_error
