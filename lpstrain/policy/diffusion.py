@@ -72,7 +72,8 @@ def ddim_sample(
     generator: torch.Generator | None = None,
     clip: float = 1.0,
 ) -> torch.Tensor:
-    """Deterministic DDIM from Gaussian noise. cond (N, C), shape (N, T, A) -> x_0 (N, T, A).
+    """Deterministic DDIM from Gaussian noise. cond (N, C) (or (M, C) for a model that shares
+    each row over N / M samples), shape (N, T, A) -> x_0 (N, T, A).
 
     Only the initial noise is random, so a seeded ``generator`` makes samples reproducible and
     different noise rows give different samples."""

@@ -153,8 +153,8 @@ class DiffusionPolicy(nn.Module):
     def sample_from_cond(self, cond: torch.Tensor, num_samples: int = 1, generator: torch.Generator | None = None) -> torch.Tensor:
         """cond (N, C) -> (N * num_samples, pred_horizon, A) actions in dataset units; rows
         ``i * B .. (i + 1) * B - 1`` belong to observation ``i``."""
-        c = cond.repeat_interleave(num_samples, dim=0) if num_samples > 1 else cond
-        x = ddim_sample(self.unet, self.schedule, c, (c.shape[0], self.pred_horizon, self.action_dim),
+        # each condition row is passed once: the UNet shares it over its num_samples rows
+        x = ddim_sample(self.unet, self.schedule, cond, (cond.shape[0] * num_samples, self.pred_horizon, self.action_dim),
                         self.cfg.inference_steps, generator)
         return self.unnormalize_action(x)
 

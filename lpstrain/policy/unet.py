@@ -48,10 +48,19 @@ class FiLMResBlock(nn.Module):
         self.skip = nn.Conv1d(cin, cout, 1) if cin != cout else nn.Identity()
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        """x (N, cin, T), cond (N, cond_dim) -> (N, cout, T)."""
+        """x (N, cin, T), cond (M, cond_dim) already through Mish -> (N, cout, T). ``M`` divides
+        ``N``: each group of ``N / M`` consecutive rows of ``x`` shares one condition row (the
+        FiLM layer then runs on ``M`` rows only)."""
         h = self.block1(x)
-        scale, shift = self.film(F.mish(cond)).unsqueeze(-1).chunk(2, dim=1)
-        h = self.block2(h * scale + shift)
+        film = self.film(cond)
+        m, r = cond.shape[0], x.shape[0] // cond.shape[0]
+        if r == 1:
+            scale, shift = film.unsqueeze(-1).chunk(2, dim=1)
+            h = h * scale + shift
+        else:
+            scale, shift = film.view(m, 1, -1, 1).chunk(2, dim=2)
+            h = (h.view(m, r, *h.shape[1:]) * scale + shift).view(h.shape)
+        h = self.block2(h)
         return h + self.skip(x)
 
 
@@ -94,9 +103,17 @@ class ConditionalUnet1D(nn.Module):
         self.final = nn.Sequential(ConvBlock(down_dims[0], down_dims[0], kernel, groups), nn.Conv1d(down_dims[0], action_dim, 1))
 
     def forward(self, x: torch.Tensor, k: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        """x (N, T, A), k (N,) int diffusion steps, cond (N, cond_dim) -> (N, T, A)."""
+        """x (N, T, A), k (N,) int diffusion steps, cond (N, cond_dim) -> (N, T, A).
+
+        ``cond`` may also have ``M`` rows, ``M`` dividing ``N``, when each group of ``N / M``
+        consecutive rows of ``x`` has the same condition and the same step ``k``."""
         assert x.ndim == 3 and x.shape[-1] == self.action_dim, tuple(x.shape)
-        g = torch.cat([self.step_embed(k), cond], dim=-1)
+        n, m = x.shape[0], cond.shape[0]
+        if n % m:
+            raise ValueError(f"{n} rows of actions for {m} condition rows: each row needs one, or groups of equal size")
+        # sampling B plans per observation passes each condition once: its B consecutive rows
+        # share the condition and the diffusion step, so FiLM runs on M rows, not N
+        g = F.mish(torch.cat([self.step_embed(k[:: n // m]), cond], dim=-1))
         h = x.transpose(1, 2)
         skips = []
         for res1, res2, down in self.down:

@@ -15,6 +15,7 @@ from lpsdata.store import Store
 from lpstrain.config import load_config
 from lpstrain.data import target_entry
 from lpstrain.policy.diffusion import NoiseSchedule, ddim_sample, squared_cosine_betas
+from lpstrain.policy.unet import ConditionalUnet1D
 from lpstrain.policy.model import DiffusionPolicy, load_policy
 from lpstrain.policy.train import PolicyWindows, build_policy, run_policy
 from lpsdata.loader import collate
@@ -289,3 +290,17 @@ def test_lps_policy_rollout_rebuilds_the_datasets_env_from_the_checkpoint(tmp_pa
     got = json.loads(out.read_text())
     assert got["episodes"] == 1 and got["max_steps"] == 6 and got["lengths"] == [6]
     assert got["robot"] == "Panda" and got["success_rate"] == 0.0
+
+
+def test_unet_shares_one_condition_row_over_its_samples():
+    """Passing each condition once (B plans per observation) equals repeating it B times."""
+    torch.manual_seed(0)
+    unet = ConditionalUnet1D(action_dim=3, cond_dim=6, down_dims=[16, 32], groups=4).eval()
+    x, cond = torch.randn(2 * 5, 16, 3), torch.randn(2, 6)
+    k = torch.full((10,), 37)
+    with torch.no_grad():
+        shared = unet(x, k, cond)
+        repeated = unet(x, k, cond.repeat_interleave(5, dim=0))
+    torch.testing.assert_close(shared, repeated, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="condition rows"):
+        unet(x, k, torch.randn(3, 6))
