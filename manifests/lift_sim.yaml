@@ -12,34 +12,26 @@
 #   lps flow compute --store data/lift_sim.zarr --camera agentview
 #   lps stats data/lift_sim.zarr
 #
-# Then `lps train stage=all manifest=manifests/lift_sim.yaml` (or `lps experiment` for the grid:
-# LPS with the pretrained world model vs one trained from scratch on the same demos).
-# The last 5 Panda demos are held out for `lps wm predict runs/lift_sim/finetune`.
-name: lift_sim
-store: data/lift_sim.zarr
-preset: small
-seed: 0
-data:
-  pretrain:
-    - {dataset: Lift_IIWA, weight: 1.0}
-    - {dataset: Lift_UR5e, weight: 1.0}
-    - {dataset: Lift_Kinova3, weight: 1.0}
-  target: Lift_Panda
-  heldout_episodes: 5
-  camera: agentview
-  policy_cameras: [agentview, robot0_eye_in_hand]
-world_model:
-  image_size: 64
-pretrain:
-  action_source: flow
-finetune:
-  from_pretrained: true
-  action_norm: minmax
+# Then `lps train stage=all manifest=manifests/lift_sim.yaml` (or `lps experiment` for the # The paper-style grid (`lps experiment manifests/lift_sim.yaml`): BC (the policy alone),
+# LPS* (world model trained on the target demos only) and LPS-sim* (pretrained on the three
+# other robots, finetuned on the target), at 30 and 50 target demos. The policy of a demo count
+# is shared by its three rows and the pretrained world model by every LPS-sim* row.
 grid:
-  - label: "-sim"
+  - label: "30 demos"
+    set: ["name=lift_sim_30", "data.target_episodes=30", "stage_dirs.pretrain=runs/lift_sim/pretrain"]
     methods: [bc, lps]
-    names: {lps: "LPS-sim"}
-  - label: "-sim, WM from scratch"
-    set: ["name=lift_sim_scratch", "finetune.from_pretrained=false", "stage_dirs.policy=runs/lift_sim/policy"]
+    names: {lps: "LPS-sim*"}
+  - label: "30 demos"
+    set: ["name=lift_sim_30_scratch", "data.target_episodes=30", "finetune.from_pretrained=false",
+          "stage_dirs.policy=runs/lift_sim_30/policy"]
     methods: [lps]
-    names: {lps: "LPS (WM from scratch)"}
+    names: {lps: "LPS*"}
+  - label: "50 demos"
+    set: ["name=lift_sim_50", "data.target_episodes=50", "stage_dirs.pretrain=runs/lift_sim/pretrain"]
+    methods: [bc, lps]
+    names: {lps: "LPS-sim*"}
+  - label: "50 demos"
+    set: ["name=lift_sim_50_scratch", "data.target_episodes=50", "finetune.from_pretrained=false",
+          "stage_dirs.policy=runs/lift_sim_50/policy"]
+    methods: [lps]
+    names: {lps: "LPS*"}

@@ -16,7 +16,7 @@ data:
     - {dataset: Lift_Kinova3, weight: 1.0}
   target: Lift_Panda
   target_episodes: 50
-  heldout_episodes: 5
+  heldout_episodes: 0
   camera: agentview
   policy_cameras: [agentview, robot0_eye_in_hand]
 world_model:
