@@ -39,10 +39,12 @@ def steering_planner(method: str, cfg, policy, device):
     from lpstrain.world_model.model import load_world_model
 
     wm, info = load_world_model(require_done(cfg, "finetune"), device)
-    rv, _ = load_value(require_done(cfg, value_run_name(method)), device)
+    rv, rv_info = load_value(require_done(cfg, value_run_name(method)), device)
     ec = cfg.eval
+    # start states filtered as the value's training filtered them (older checkpoints: 4 frames)
+    context = rv_info["meta"].get("context", 4) if ec.filter == "context" else None
     steering = Steering(wm, info["normalizer"], policy, rv, num_plans=ec.num_plans, horizon=ec.execute_steps,
-                        weighting=ec.weighting, discount=ec.score_discount)
+                        weighting=ec.weighting, discount=ec.score_discount, context=context)
     cam = f"image_{wm.camera}"
 
     def observe(obs: dict[str, np.ndarray], action: np.ndarray | None) -> None:

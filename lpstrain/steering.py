@@ -3,7 +3,10 @@ model and scoring it with the robust value function.
 
 One decision (:meth:`Steering.plan`):
 
-1. the world model's posterior ``s_t`` has been filtered frame by frame (:meth:`Steering.observe`);
+1. the world model's posterior ``s_t`` is filtered from the frames seen (:meth:`Steering.observe`):
+   by default from the last ``context`` frames only, starting from the initial state, exactly
+   as the value function's training filters its start states (a state filtered over a whole
+   episode is one the value never saw); ``context=None`` filters the whole episode;
 2. the policy samples ``B`` plans from the observation history, encoding it once;
 3. all ``B`` plans are imagined from ``s_t`` in **one** batched call;
 4. each plan's score is a weighted average of the values of its imagined states
@@ -14,6 +17,7 @@ One decision (:meth:`Steering.plan`):
 
 from __future__ import annotations
 
+import collections
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,39 +62,58 @@ class Steering:
         num_plans: ``B``.
         horizon: ``h``, steps imagined and executed per decision.
         weighting / discount: how state values become a plan's score.
+        context: frames the start state is filtered from (the value's training context,
+            ``meta["context"]`` of its checkpoint); ``None``: every frame of the episode.
     """
 
     def __init__(self, wm, normalizer, policy, value, num_plans: int = 64, horizon: int = 16,
-                 weighting: str = "discounted", discount: float = 0.9, generator: torch.Generator | None = None):
+                 weighting: str = "discounted", discount: float = 0.9, generator: torch.Generator | None = None,
+                 context: int | None = None):
         if horizon > policy.pred_horizon:
             raise ValueError(f"horizon {horizon} exceeds the policy's plan length {policy.pred_horizon}")
+        if context is not None and context < 1:
+            raise ValueError(f"context must be >= 1 frame, got {context}")
         self.wm, self.normalizer, self.policy, self.value = wm, normalizer, policy, value
-        self.num_plans, self.horizon = num_plans, horizon
+        self.num_plans, self.horizon, self.context = num_plans, horizon, context
         self.weights = plan_weights(horizon, weighting, discount).to(wm.device)
         self.generator = generator
         self.state = None
-        self._last_action = None
+        self._frames: collections.deque = collections.deque(maxlen=context or 1)
 
     def reset(self) -> None:
         self.state = None
-        self._last_action = None
+        self._frames.clear()
 
     @torch.no_grad()
     def observe(self, image: np.ndarray, action: np.ndarray | None) -> None:
-        """Filter one frame: ``image`` (H, W, 3) uint8 seen after executing ``action`` (None at
+        """See one frame: ``image`` (H, W, 3) uint8 seen after executing ``action`` (None at
         the first frame of an episode)."""
         dev = self.wm.device
         img = torch.as_tensor(np.ascontiguousarray(image), device=dev)[None]
-        if self.state is None:
-            self.state = self.wm.initial(1)
-            prev = torch.zeros(1, self.wm.action_dim, device=dev)
-            first = torch.ones(1, dtype=torch.bool, device=dev)
+        if self.state is None and not self._frames:
+            prev = None
         else:
             if action is None:
                 raise ValueError("observe() needs the executed action after the first frame")
             prev = self.normalizer.normalize(torch.as_tensor(action, dtype=torch.float32, device=dev)[None]).clamp(-1, 1)
-            first = torch.zeros(1, dtype=torch.bool, device=dev)
-        self.state = self.wm.obs_step(self.state, prev, img, first, sample=False)
+        if self.context is None:
+            self.state = self._filter(self.state, [(img, prev)])
+        else:  # filtered when a plan is needed, from the last `context` frames
+            self._frames.append((img, prev))
+            self.state = None
+
+    def _filter(self, state, frames) -> dict:
+        """Filter frames ``[(image (1, H, W, 3), action before it or None)]`` from ``state``
+        (None: the initial state, the first frame's action counting as zero)."""
+        dev = self.wm.device
+        for img, prev in frames:
+            first = state is None
+            if first:
+                state = self.wm.initial(1)
+            if first or prev is None:
+                prev = torch.zeros(1, self.wm.action_dim, device=dev)
+            state = self.wm.obs_step(state, prev, img, torch.tensor([first], device=dev), sample=False)
+        return state
 
     @torch.no_grad()
     def score(self, plans: Tensor) -> Tensor:
@@ -106,6 +129,8 @@ class Steering:
     def plan(self, obs: dict[str, np.ndarray | Tensor]) -> Decision:
         """``obs``: the policy's observation history (``image_<cam>`` (To, H, W, 3), ``proprio``
         (To, P)). Requires :meth:`observe` to have seen the current frame."""
+        if self.state is None and self._frames:
+            self.state = self._filter(None, list(self._frames))
         if self.state is None:
             raise RuntimeError("observe() the current frame before planning")
         dev = self.wm.device

@@ -53,6 +53,9 @@ class EvalConfig:
     """How a plan's state values become its score."""
     score_discount: float = 0.9
     """For ``discounted``: weight of step t is ``score_discount**(h-1-t)``, later states weigh more."""
+    filter: Literal["context", "episode"] = "context"
+    """How the planner's start state is filtered: ``context``, from the last frames only, as
+    many as the value's training used (its start states); ``episode``, over every frame so far."""
     max_steps: int = 200
     """Episode horizon in the simulator."""
     videos: int = 2

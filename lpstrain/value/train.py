@@ -98,7 +98,8 @@ def run_value(cfg) -> Path:
     opt = torch.optim.Adam(rv.value.parameters(), lr=vc.lr, fused=True)
     run.start(cfg.to_dict())
     start_step, _ = run.restore({"value": rv.value, "target": rv.target}, {"value": opt})
-    meta = value_meta(rv, vc.units, vc.layers, world_model=str(info["checkpoint"]), policy=str(policy.checkpoint), horizon=vc.horizon)
+    meta = value_meta(rv, vc.units, vc.layers, world_model=str(info["checkpoint"]), policy=str(policy.checkpoint), horizon=vc.horizon,
+                      context=CONTEXT)
     gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
     loader = step_loader(dataset, vc.batch_size, vc.steps, start_step, seed=cfg.seed, num_workers=cfg.data.num_workers)
     bar = tqdm(total=vc.steps, initial=start_step, desc=f"value ({vc.mode})", unit="step", dynamic_ncols=True)

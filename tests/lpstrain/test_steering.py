@@ -69,3 +69,34 @@ def test_planner_picks_the_best_plan_in_one_batched_imagination():
     assert d.best == int(np.argmax(expected))
     np.testing.assert_allclose(d.plan, plans[d.best, :h].numpy())
     assert d.plans.shape == (B, h, 3)
+
+
+def test_context_filtering_starts_from_the_last_frames_only():
+    """With ``context=K`` the start state is the initial state filtered over the last K frames
+    (the first of them with a zero action), as the value's training filters its start states."""
+    wm = tiny_wm()
+    norm = Normalizer({"min": [-1, -1, -1], "max": [1, 1, 1]}, "minmax")
+    policy = FixedPlans(torch.zeros(2, 8, 3))
+    rng = np.random.default_rng(1)
+    frames = rng.integers(0, 255, (7, 32, 32, 3), dtype=np.uint8)
+    actions = rng.uniform(-1, 1, (7, 3)).astype(np.float32)  # actions[i]: executed before frame i
+    ctx = Steering(wm, norm, policy, lambda f: f.sum(-1), num_plans=2, horizon=4, context=3)
+    whole = Steering(wm, norm, policy, lambda f: f.sum(-1), num_plans=2, horizon=4)
+    for i, f in enumerate(frames):
+        for st in (ctx, whole):
+            st.observe(f, None if i == 0 else actions[i])
+    obs = {"image_agentview": frames[-2:]}
+    ctx.plan(obs)
+    whole.plan(obs)
+    # wm.observe takes the action *taken at* each frame: the ones executed after frames -3 and -2
+    acts = torch.zeros(3, 3)
+    acts[:2] = torch.as_tensor(actions[-2:])
+    first = torch.tensor([[True, False, False]])
+    with torch.no_grad():
+        ref = wm.observe(torch.as_tensor(frames[-3:])[None], acts[None], first, sample=False)
+    for k in ref:
+        torch.testing.assert_close(ctx.state[k], ref[k][:, -1])
+    assert not torch.allclose(ctx.state["deter"], whole.state["deter"])  # the whole episode differs
+    ctx.reset()
+    with np.testing.assert_raises(RuntimeError):
+        ctx.plan(obs)
