@@ -25,6 +25,11 @@ class ValueConfig:
     """Hidden layers of the value MLP."""
     target_tau: float = 0.02
     """EMA rate of the target critic."""
+    penalty_scale: float = 1.0
+    """Multiplies the similarity penalty ``(cos(s, s') - 1) / 2`` (1: Algorithm 1 as published).
+    Where a world model's features are all nearly parallel (cosine ~0.99 between the expert and
+    policy branches) the penalty is tiny beside the returns; the training log's ``penalty``
+    shows its size."""
     steps: int = 3000
     """Gradient steps."""
     batch_size: int = 32

@@ -68,17 +68,18 @@ def lambda_returns(rewards: Tensor, values: Tensor, gamma: float, lam: float) ->
     return torch.stack(out[::-1], 1)
 
 
-def branch_rewards(mode: str, rewards: Tensor, feat: Tensor, feat_policy: Tensor) -> Tensor | None:
+def branch_rewards(mode: str, rewards: Tensor, feat: Tensor, feat_policy: Tensor, penalty_scale: float = 1.0) -> Tensor | None:
     """Rewards of the policy branch for ``mode`` (None: the branch is not used).
 
     rewards (B, H) expert rewards; feat / feat_policy (B, H+1, F) features of states t..t+h.
-    The penalty compares the states each step reaches (indices 1..H)."""
+    The penalty compares the states each step reaches (indices 1..H); ``penalty_scale`` 1 is
+    Algorithm 1 as published."""
     if mode == "vanilla":
         return None
     if mode == "bootstrap":
         return rewards
     if mode == "lps":
-        return rewards + similarity_penalty(feat[:, 1:], feat_policy[:, 1:])
+        return rewards + penalty_scale * similarity_penalty(feat[:, 1:], feat_policy[:, 1:])
     raise ValueError(f"unknown value mode {mode!r} (valid: {', '.join(MODES)})")
 
 
@@ -86,13 +87,14 @@ class RobustValue(nn.Module):
     """The value net and its slow EMA target, with the loss of Algorithm 1."""
 
     def __init__(self, feature_dim: int, units: int, layers: int, mode: str = "lps",
-                 gamma: float = 0.99, lam: float = 0.95, tau: float = 0.02):
+                 gamma: float = 0.99, lam: float = 0.95, tau: float = 0.02, penalty_scale: float = 1.0):
         super().__init__()
         if mode not in MODES:
             raise ValueError(f"unknown value mode {mode!r} (valid: {', '.join(MODES)})")
         self.value = ValueNet(feature_dim, units, layers)
         self.target = copy.deepcopy(self.value).requires_grad_(False)
         self.mode, self.gamma, self.lam, self.tau = mode, gamma, lam, tau
+        self.penalty_scale = penalty_scale
 
     def loss(self, feat: Tensor, feat_policy: Tensor, rewards: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
         """Expects (all from the frozen world model, no grad):
@@ -108,7 +110,7 @@ class RobustValue(nn.Module):
         v = self.value(feat[:, :-1])
         loss = F.mse_loss(v, ret)
         metrics = {"value_expert": v.mean().detach(), "return_expert": ret.mean()}
-        r_policy = branch_rewards(self.mode, rewards, feat, feat_policy)
+        r_policy = branch_rewards(self.mode, rewards, feat, feat_policy, self.penalty_scale)
         if r_policy is not None:
             with torch.no_grad():
                 ret_p = lambda_returns(r_policy, self.target(feat_policy), self.gamma, self.lam)
@@ -130,7 +132,7 @@ class RobustValue(nn.Module):
 
 def value_meta(rv: RobustValue, units: int, layers: int, **extra: Any) -> dict[str, Any]:
     return {"kind": "value", "mode": rv.mode, "feature_dim": rv.value.feature_dim, "units": units,
-            "layers": layers, "gamma": rv.gamma, "lam": rv.lam, "tau": rv.tau, **extra}
+            "layers": layers, "gamma": rv.gamma, "lam": rv.lam, "tau": rv.tau, "penalty_scale": rv.penalty_scale, **extra}
 
 
 def load_value(path: str | Path, device: str | torch.device = "cpu") -> tuple[RobustValue, dict[str, Any]]:
@@ -142,6 +144,7 @@ def load_value(path: str | Path, device: str | torch.device = "cpu") -> tuple[Ro
     meta = read_checkpoint_json(ckpt, "meta.json")
     if meta.get("kind") != "value":
         raise LpsError(f"{ckpt}: not a value checkpoint (kind={meta.get('kind')!r})")
-    rv = RobustValue(meta["feature_dim"], meta["units"], meta["layers"], meta["mode"], meta["gamma"], meta["lam"], meta["tau"])
+    rv = RobustValue(meta["feature_dim"], meta["units"], meta["layers"], meta["mode"], meta["gamma"], meta["lam"], meta["tau"],
+                     meta.get("penalty_scale", 1.0))
     load_weights(ckpt / "model.safetensors", {"value": rv.value, "target": rv.target})
     return rv.to(device).eval(), {"meta": meta, "checkpoint": ckpt}

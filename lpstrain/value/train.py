@@ -94,7 +94,7 @@ def run_value(cfg) -> Path:
                   | ({"proprio"} if policy.uses_proprio else set()))
     window = CONTEXT + vc.horizon - 1
     dataset = WindowDataset([target_entry(cfg, "train")], keys, window, pad_before=CONTEXT - 1, pad_after=vc.horizon - 1)
-    rv = RobustValue(wm.feature_dim, vc.units, vc.layers, vc.mode, vc.gamma, vc.lam, vc.target_tau).to(device)
+    rv = RobustValue(wm.feature_dim, vc.units, vc.layers, vc.mode, vc.gamma, vc.lam, vc.target_tau, vc.penalty_scale).to(device)
     opt = torch.optim.Adam(rv.value.parameters(), lr=vc.lr, fused=True)
     run.start(cfg.to_dict())
     start_step, _ = run.restore({"value": rv.value, "target": rv.target}, {"value": opt})

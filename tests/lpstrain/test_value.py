@@ -32,6 +32,8 @@ def test_branch_rewards_per_mode():
     assert torch.equal(branch_rewards("bootstrap", r, orth, feat_o), r)  # r' = r, no penalty
     assert torch.allclose(branch_rewards("lps", r, orth, feat_o), r - 0.5)  # -1/2 per step
     assert torch.allclose(branch_rewards("lps", r, feat, feat.clone()), r, atol=1e-6)
+    assert torch.allclose(branch_rewards("lps", r, orth, feat_o, penalty_scale=10.0), r - 5.0)  # scaled
+    assert torch.equal(branch_rewards("bootstrap", r, orth, feat_o, penalty_scale=10.0), r)
     with pytest.raises(ValueError):
         branch_rewards("best", r, feat, feat)
 
