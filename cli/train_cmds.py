@@ -96,10 +96,10 @@ def quickstart(
     args: list[str] = typer.Argument(None, help="key=value overrides of manifests/quickstart.yaml (e.g. device=cuda)."),
 ) -> None:
     """The whole chain on a small embedded default: collect multi-robot Lift demos in robosuite,
-    compute flow, train all stages, evaluate BC vs LPS, print the table. About 20 minutes on 2
+    compute flow, train all stages, evaluate BC vs LPS, print the table. About 10 minutes on 2
     CPU cores; re-running resumes."""
     from lpstrain.quickstart import run_quickstart
 
     typer.echo("lps quickstart: collect demos, flow, pretrain, policy, finetune, value, evaluation.")
-    typer.echo("This takes about 20 minutes on 2 CPU cores (less with a GPU). Re-running resumes.")
+    typer.echo("This takes about 10 minutes on 2 idle CPU cores (up to 20 on a busy machine, less with a GPU). Re-running resumes.")
     run_quickstart(out, list(args or []), log=typer.echo)
