@@ -1,11 +1,12 @@
-"""A fast reader of the store's frame arrays (images, flow) for random windows.
+"""Direct access to the store's frame arrays (images, flow): fast window reads and row writes.
 
 Zarr's general read path costs about 1 ms per slice here, mostly in its async machinery; a
 16-frame window of an 84 px camera needs 0.15 ms of actual I/O and decompression. The
 frame arrays this store writes have one simple layout (zarr v3 spec: regular chunk grid,
-chunked along time only, default ``/`` chunk keys, ``bytes`` + optional ``blosc`` codecs),
-which this module reads directly. Anything else falls back to zarr, so the reader is never
-wrong, only sometimes slower. ``tests/lpsdata/test_loader.py`` checks it against zarr.
+chunked along time only, default ``/`` chunk keys, ``bytes`` + optional ``blosc`` or ``zstd``),
+which this module reads and writes directly (:class:`FrameReader`, :class:`FrameWriter`).
+Anything else falls back to zarr, so neither is ever wrong, only sometimes slower.
+``tests/lpsdata/test_loader.py`` and ``tests/lpsdata/test_chunks.py`` check them against zarr.
 
 Decoded chunks are kept in one least-recently-used cache per process, bounded in bytes
 (``LPS_CHUNK_CACHE_MB``, default 1024): a random window of 16 frames usually straddles two
@@ -104,6 +105,10 @@ class _Layout:
         tail = "/".join("0" for _ in self.shape[1:])
         self._tail = f"/{tail}" if tail else ""
 
+    def cache_key(self, array_dir: Path) -> str:
+        """Key of this array's chunks in :data:`CACHE` (a resized or recreated array gets a new one)."""
+        return f"{array_dir.resolve()}@{self.mtime_ns}"
+
     def chunk_path(self, array_dir: Path, i: int) -> Path:
         return array_dir / "c" / f"{i}{self._tail}"
 
@@ -122,7 +127,7 @@ class FrameReader:
     def __init__(self, array_dir: str | Path, cache: ChunkCache | None = None):
         self.dir = Path(array_dir)
         self._layout = lay = _Layout(self.dir)
-        self._key = f"{self.dir.resolve()}@{lay.mtime_ns}"
+        self._key = lay.cache_key(self.dir)
         self.shape, self.dtype, self.chunk, self.fill = lay.shape, lay.dtype, lay.chunk, lay.fill
         self._zarr = None if lay.simple else _open_zarr(self.dir, "r")
         self._cache = CACHE if cache is None else cache
@@ -175,7 +180,7 @@ class FrameWriter:
         self._zarr = None  # opened on first write when the layout is not the simple one
         self._last: tuple[int, np.ndarray] | None = None  # the last chunk written, decoded
         self._dirs: set[Path] = set()
-        self._key = f"{self.dir.resolve()}@{lay.mtime_ns}"
+        self._key = lay.cache_key(self.dir)
 
     def _current(self, i: int) -> np.ndarray:
         if self._last is not None and self._last[0] == i:

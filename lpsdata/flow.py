@@ -59,7 +59,7 @@ import cv2
 import numpy as np
 
 from lpsdata.errors import LpsError
-from lpsdata.schema import flow_key, image_key
+from lpsdata.schema import array_dir, flow_key, image_key
 
 if TYPE_CHECKING:
     from lpsdata.store import Dataset
@@ -416,10 +416,6 @@ def _worker_init(method: str, params: dict[str, Any], dtype: str, threads: int |
     _WORKER.update(method=method, params=params, dtype=dtype, readers={}, encoders={})
 
 
-def _array_dir(store_path: str, ds_name: str, key: str) -> Path:
-    return Path(store_path) / "datasets" / ds_name / "data" / key
-
-
 def _read_frames(task: tuple[int, str, str, str, int, int]) -> np.ndarray:
     """The frames of one task's episode, read from the chunk files (committed rows only are
     read, so no lock and no Store are needed; nothing is cached: each frame is read once)."""
@@ -429,7 +425,7 @@ def _read_frames(task: tuple[int, str, str, str, int, int]) -> np.ndarray:
     readers = _WORKER["readers"]
     key = (store_path, ds_name, cam)
     if key not in readers:
-        readers[key] = FrameReader(_array_dir(store_path, ds_name, image_key(cam)), cache=ChunkCache(0))
+        readers[key] = FrameReader(array_dir(store_path, ds_name, image_key(cam)), cache=ChunkCache(0))
     return readers[key][start:stop]
 
 
@@ -439,7 +435,7 @@ def _encoder(task: tuple[int, str, str, str, int, int]):
     _, store_path, ds_name, cam, _, _ = task
     key = (store_path, ds_name, flow_key(cam))
     if key not in _WORKER["encoders"]:
-        _WORKER["encoders"][key] = FrameWriter(_array_dir(store_path, ds_name, flow_key(cam)))
+        _WORKER["encoders"][key] = FrameWriter(array_dir(store_path, ds_name, flow_key(cam)))
     return _WORKER["encoders"][key]
 
 
@@ -549,8 +545,8 @@ def compute_flow(
 
         handles = {
             (ds.name, cam): (
-                FrameWriter(_array_dir(store_path, ds.name, flow_key(cam))),
-                FrameWriter(Path(store_path) / "datasets" / ds.name / "meta" / f"flow_done_{cam}"),
+                FrameWriter(array_dir(store_path, ds.name, flow_key(cam))),
+                FrameWriter(array_dir(store_path, ds.name, f"flow_done_{cam}", group="meta")),
             )
             for ds, cam in targets
         }

@@ -21,7 +21,6 @@ from __future__ import annotations
 import os
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,7 +30,7 @@ from torch.utils.data import Sampler
 
 from lpsdata.chunks import FrameReader
 from lpsdata.errors import LpsError
-from lpsdata.schema import FLOW_PREFIX
+from lpsdata.schema import FLOW_PREFIX, array_dir
 from lpsdata.store import Store, is_frame_key
 
 
@@ -131,8 +130,7 @@ class WindowDataset(TorchDataset):
             return
         self._frame_arrays = []
         for entry in self.entries:
-            root = Path(entry.store) / "datasets" / entry.dataset / "data"
-            self._frame_arrays.append({k: FrameReader(root / k) for k in self.keys if is_frame_key(k)})
+            self._frame_arrays.append({k: FrameReader(array_dir(entry.store, entry.dataset, k)) for k in self.keys if is_frame_key(k)})
         self._pid = os.getpid()
 
     def locate(self, index: int) -> tuple[int, int, int]:

@@ -25,6 +25,7 @@ import dataclasses
 import json
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -48,6 +49,11 @@ def image_key(camera: str) -> str:
 
 def flow_key(camera: str) -> str:
     return FLOW_PREFIX + camera
+
+
+def array_dir(store_path: str | Path, dataset: str, key: str, group: str = "data") -> Path:
+    """Directory of one array of a store: ``<store>/datasets/<dataset>/<group>/<key>``."""
+    return Path(store_path) / "datasets" / dataset / group / key
 
 
 def check_name(kind: str, name: str) -> str:

@@ -34,7 +34,7 @@ from zarr.codecs import BloscCodec
 
 from lpsdata.chunks import FrameWriter
 from lpsdata.errors import LpsError
-from lpsdata.schema import FLOW_PREFIX, FORMAT_VERSION, IMAGE_PREFIX, DatasetSpec, Episode
+from lpsdata.schema import FLOW_PREFIX, FORMAT_VERSION, IMAGE_PREFIX, DatasetSpec, Episode, array_dir
 
 # Chunking, chosen for random 16-frame windows (benchmarks/loader_vs_hdf5.py measures it):
 # a window touches at most two image chunks, and low-dim arrays are read whole into memory.
@@ -230,7 +230,7 @@ class Dataset:
             a.resize((n1, *a.shape[1:]))
             # rows past the commit record: the chunk shared with committed rows is rewritten
             # whole and renamed into place; the others hold no committed row (lpsdata/chunks.py)
-            w = FrameWriter(self.store.path / "datasets" / self.name / "data" / key)
+            w = FrameWriter(array_dir(self.store.path, self.name, key))
             w.write(w.prepare(n0, block), fresh=True)
         rows = [self._meta_values(ep) for ep, _ in todo]
         for key in META_ARRAYS:

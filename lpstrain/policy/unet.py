@@ -52,14 +52,9 @@ class FiLMResBlock(nn.Module):
         ``N``: each group of ``N / M`` consecutive rows of ``x`` shares one condition row (the
         FiLM layer then runs on ``M`` rows only)."""
         h = self.block1(x)
-        film = self.film(cond)
         m, r = cond.shape[0], x.shape[0] // cond.shape[0]
-        if r == 1:
-            scale, shift = film.unsqueeze(-1).chunk(2, dim=1)
-            h = h * scale + shift
-        else:
-            scale, shift = film.view(m, 1, -1, 1).chunk(2, dim=2)
-            h = (h.view(m, r, *h.shape[1:]) * scale + shift).view(h.shape)
+        scale, shift = self.film(cond).view(m, 1, -1, 1).chunk(2, dim=2)  # (M, 1, cout, 1) each
+        h = (h.view(m, r, *h.shape[1:]) * scale + shift).view(h.shape)
         h = self.block2(h)
         return h + self.skip(x)
 
