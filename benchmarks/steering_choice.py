@@ -6,6 +6,12 @@ and compare every plan with the demo's own next actions. A value that steers tow
 gives high scores to plans near the expert's actions (negative correlation of score with that
 distance, chosen plan nearer than the average plan); one that is fooled picks outliers.
 
+The same plans are also ranked by two scores that need no value (see ``world_model_scores``):
+the imagined states' similarity to the expert branch, which tells whether the world model
+itself tells plans apart, and the world model's reward head. ``chosen_minus_mean_plan`` is the
+signed per-dimension bias of the value's choice against the average plan (for Lift's OSC
+actions: x, y, z, three rotations, gripper), beside the demo's own bias.
+
     python benchmarks/steering_choice.py runs/lift_sim_cpu_30 --store data/lift_sim.zarr \\
         [--value runs/lift_sim_cpu_30/value] [--episodes 30] [--plans 16] [--horizon 8]
 """
@@ -26,12 +32,30 @@ from lpstrain.value.model import load_value
 from lpstrain.world_model.model import load_world_model
 
 
+@torch.no_grad()
+def world_model_scores(steer: Steering, plans: np.ndarray, expert: np.ndarray) -> dict[str, np.ndarray]:
+    """Two scores that need no value function, for comparison with the value's:
+
+    ``similarity``: the mean cosine of each plan's imagined states to the states the demo's own
+    actions imagine from the same start (what the penalty of Algorithm 1 measures; it needs the
+    expert's actions, so it is a bound on what a value can learn from this world model, not a
+    planner). ``reward``: the world model's predicted rewards, weighted as the value's scores."""
+    wm, B = steer.wm, len(plans)
+    acts = torch.as_tensor(np.concatenate([plans, expert[None]]), dtype=torch.float32)
+    start = {k: v.expand(B + 1, *v.shape[1:]) for k, v in steer.state.items()}
+    feat = wm.feature(wm.imagine(start, steer.normalizer.normalize(acts).clamp(-1, 1), sample=False)).float()
+    sim = torch.nn.functional.cosine_similarity(feat[:B], feat[B:], dim=-1).mean(-1)
+    reward = (wm.reward(feat[:B]) * steer.weights).sum(-1)
+    return {"similarity": sim.numpy(), "reward": reward.numpy()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", help="experiment run directory with policy/, finetune/ and value/")
     ap.add_argument("--store", required=True)
     ap.add_argument("--dataset", default="Lift_Panda")
     ap.add_argument("--value", help="value run directory (default: RUN/value)")
+    ap.add_argument("--policy", help="policy run directory (default: RUN/policy)")
     ap.add_argument("--episodes", type=int, default=30, help="draw decisions from the first N episodes")
     ap.add_argument("--decisions", type=int, default=12, help="episodes sampled")
     ap.add_argument("--plans", type=int, default=16)
@@ -41,14 +65,14 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     run = Path(args.run)
-    policy = load_policy(run / "policy")
+    policy = load_policy(args.policy or run / "policy")
     wm, info = load_world_model(run / "finetune")
     value, vinfo = load_value(args.value or run / "value")
     context = vinfo["meta"].get("context", 4)
     steer = Steering(wm, info["normalizer"], policy, value, num_plans=args.plans, horizon=args.horizon, context=context,
                      generator=torch.Generator().manual_seed(args.seed))
     rng = np.random.default_rng(args.seed)
-    rows = []
+    rows, chosen_dev, expert_dev = [], [], []
     with Store.open(args.store) as s:
         ds = s[args.dataset]
         cam = f"image_{wm.camera}"
@@ -64,16 +88,21 @@ def main() -> None:
                     obs["proprio"] = ds.array("proprio")[t - policy.obs_horizon + 1 : t + 1]
                 d = steer.plan(obs)
                 expert = ds.array("action")[t : t + args.horizon]
+                scorers = {"value": d.scores, **world_model_scores(steer, d.plans, expert)}
                 dist = np.abs(d.plans - expert[None]).mean((1, 2))
-                rot = np.abs(d.plans[:, :, 3:6]).mean((1, 2)) if d.plans.shape[-1] >= 6 else np.zeros(len(dist))
-                rows.append({"corr_score_distance": float(np.corrcoef(d.scores, dist)[0, 1]),
-                             "corr_score_rotation": float(np.corrcoef(d.scores, rot)[0, 1]),
-                             "chosen_distance_over_mean": float(dist[d.best] / dist.mean()),
-                             "chosen_rotation_over_mean": float(rot[d.best] / max(rot.mean(), 1e-9)),
-                             "score_std": float(d.scores.std())})
-    summary = {k: float(np.nanmean([r[k] for r in rows])) for k in rows[0]}
-    res = {"run": str(run), "value": str(args.value or run / "value"), "decisions": len(rows), "plans": args.plans,
-           "horizon": args.horizon, "context": context, "mean": summary}
+                row = {}
+                for name, score in scorers.items():
+                    best = int(np.argmax(score))
+                    row[f"{name}/chosen_distance_over_mean"] = float(dist[best] / dist.mean())
+                    row[f"{name}/corr_score_distance"] = float(np.corrcoef(score, dist)[0, 1])
+                rows.append(row)
+                chosen_dev.append((d.plans[d.best] - d.plans.mean(0)).mean(0))
+                expert_dev.append((expert - d.plans.mean(0)).mean(0))
+    summary = {k: round(float(np.nanmean([r[k] for r in rows])), 4) for k in rows[0]}
+    res = {"run": str(run), "policy": str(args.policy or run / "policy"), "value": str(args.value or run / "value"), "decisions": len(rows), "plans": args.plans,
+           "horizon": args.horizon, "context": context, "mean": summary,
+           "chosen_minus_mean_plan": np.round(np.mean(chosen_dev, 0), 4).tolist(),
+           "expert_minus_mean_plan": np.round(np.mean(expert_dev, 0), 4).tolist()}
     print(json.dumps(res, indent=2))
     if args.out:
         Path(args.out).write_text(json.dumps(res, indent=2))

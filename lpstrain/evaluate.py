@@ -17,6 +17,7 @@ baseline's rollouts: steering methods only swap in their planner and observer.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,7 @@ from lpsdata.errors import LpsError
 
 EVAL_SEED_BASE = 1_000_000  # evaluation env seeds never coincide with collection seeds
 METHODS = ("bc", "lps", "vanilla", "bootstrap")
+STEERING_SETTINGS = {"num_plans", "execute_steps", "weighting", "score_discount", "filter"}  # BC ignores them
 
 
 def steering_planner(method: str, cfg, policy, device):
@@ -59,43 +61,124 @@ def steering_planner(method: str, cfg, policy, device):
     return plan, observe, steering.reset
 
 
-def evaluate(cfg, out_dir: Path | None = None) -> dict[str, Any]:
-    """Evaluate every method of ``cfg.eval.methods`` over ``cfg.eval.seeds``; write the artifacts."""
+def job_key(cfg, method: str) -> dict[str, Any]:
+    """What a (method, seed) result depends on besides the seed: the evaluation settings and
+    the checkpoints it loads (path, size and modification time of their weights)."""
+    import dataclasses
+
+    from lpstrain.runs import find_checkpoint
+    from lpstrain.value.train import value_run_name
+
+    skip = {"methods", "seeds", "workers"} | (STEERING_SETTINGS if method == "bc" else set())
+    settings = {k: v for k, v in dataclasses.asdict(cfg.eval).items() if k not in skip}
+    stages = ["policy"] if method == "bc" else ["policy", "finetune", value_run_name(method)]
+    ckpts = {}
+    for stage in stages:
+        weights = find_checkpoint(cfg.run_dir(stage)) / "model.safetensors"
+        st = weights.stat()
+        ckpts[stage] = [str(weights.resolve()), st.st_size, st.st_mtime_ns]
+    return {"method": method, "store": str(Path(cfg.store).resolve()), "target": cfg.data.target, "settings": settings,
+            "checkpoints": ckpts}
+
+
+def run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int | None = None,
+            threads: int | None = None) -> dict[str, Any]:
+    """The episodes of one method at one evaluation seed, in a simulator of its own."""
     from lpsdata.sim import make_env_from_dataset
     from lpstrain.data import target_spec
     from lpstrain.policy.model import load_policy
     from lpstrain.policy.rollout import rollout_policy
-    from lpstrain.report import write_results
     from lpstrain.runs import resolve_device, seed_everything
     from lpstrain.value.train import require_done
+
+    if threads:
+        torch.set_num_threads(threads)
+    ec = cfg.eval
+    device = resolve_device(cfg.device)
+    policy = load_policy(require_done(cfg, "policy"), device)
+    cams = list(dict.fromkeys([*policy.cameras, *([cfg.data.camera] if method != "bc" else [])]))
+    env = make_env_from_dataset(target_spec(cfg), seed=cfg.seed, cameras=cams, horizon=ec.max_steps)
+    try:
+        seed_everything(seed)
+        planner, observer, reset = (None, None, None) if method == "bc" else steering_planner(method, cfg, policy, device)
+        return rollout_policy(policy, env, ec.episodes, seed=EVAL_SEED_BASE + seed, max_steps=ec.max_steps,
+                              video_dir=video_dir, videos=ec.videos, planner=planner, observer=observer, on_reset=reset,
+                              desc=f"{method} seed {seed}", position=position)
+    finally:
+        env.close()
+
+
+def _worker_job(cfg_dict: dict[str, Any], method: str, seed: int, video_dir: str | None, position: int, threads: int):
+    from lpstrain.config import ExperimentConfig, from_dict
+
+    cfg = from_dict(ExperimentConfig, cfg_dict, "evaluation worker")
+    return run_job(cfg, method, seed, Path(video_dir) if video_dir else None, position, threads)
+
+
+def evaluate(cfg, out_dir: Path | None = None) -> dict[str, Any]:
+    """Evaluate every method of ``cfg.eval.methods`` over ``cfg.eval.seeds``; write the artifacts.
+
+    Each (method, seed) result is kept in ``per_seed/<method>_seed<S>.json`` with what it
+    depends on (:func:`job_key`): a run that stopped part-way resumes, and adding seeds or
+    methods only runs the new ones. With ``eval.workers`` > 1 the remaining jobs run in that
+    many processes."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
+    from lpstrain.data import target_spec
+    from lpstrain.report import write_results
 
     ec = cfg.eval
     for m in ec.methods:
         if m not in METHODS:
             raise LpsError(f"eval.methods: unknown method {m!r} (valid: {', '.join(METHODS)})")
-    device = resolve_device(cfg.device)
+    if ec.workers < 1:
+        raise LpsError(f"eval.workers must be >= 1, got {ec.workers}")
     out_dir = Path(out_dir or cfg.run_dir("eval"))
+    cache = out_dir / "per_seed"
+    done: dict[tuple[str, int], dict[str, Any]] = {}
+    todo: list[tuple[str, int, dict[str, Any]]] = []
+    for method in ec.methods:
+        key = job_key(cfg, method)
+        for seed in ec.seeds:
+            f = cache / f"{method}_seed{seed}.json"
+            old = json.loads(f.read_text()) if f.is_file() else None
+            if old is not None and old.get("key") == key:
+                done[method, seed] = old["result"]
+            else:
+                todo.append((method, seed, key))
+
+    def video_dir(method: str, seed: int) -> Path | None:
+        return out_dir / "videos" / f"{method}_seed{seed}" if seed == ec.seeds[0] and ec.videos else None
+
+    def keep(method: str, seed: int, key: dict[str, Any], res: dict[str, Any]) -> None:
+        cache.mkdir(parents=True, exist_ok=True)
+        tmp = cache / f".{method}_seed{seed}.tmp"
+        tmp.write_text(json.dumps({"key": key, "result": res}, indent=2))
+        tmp.replace(cache / f"{method}_seed{seed}.json")
+        done[method, seed] = res
+
+    workers = min(ec.workers, len(todo))
+    if workers <= 1:
+        for method, seed, key in todo:
+            keep(method, seed, key, run_job(cfg, method, seed, video_dir(method, seed)))
+    else:
+        threads = max(1, (os.cpu_count() or 1) // workers)
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+            futures = {pool.submit(_worker_job, cfg.to_dict(), method, seed,
+                                   str(video_dir(method, seed)) if video_dir(method, seed) else None, i % workers, threads):
+                       (method, seed, key) for i, (method, seed, key) in enumerate(todo)}
+            for fut in as_completed(futures):
+                keep(*futures[fut], fut.result())
+
     spec = target_spec(cfg)
-    policy = load_policy(require_done(cfg, "policy"), device)
-    wm_cam = [cfg.data.camera] if any(m != "bc" for m in ec.methods) else []
-    cams = list(dict.fromkeys([*policy.cameras, *wm_cam]))
-    env = make_env_from_dataset(spec, seed=cfg.seed, cameras=cams, horizon=ec.max_steps)
     results: dict[str, Any] = {"experiment": cfg.name, "task": spec.task, "robot": spec.embodiment,
                                "episodes_per_seed": ec.episodes, "seeds": list(ec.seeds), "methods": {}}
-    try:
-        for method in ec.methods:
-            per_seed = {}
-            for seed in ec.seeds:
-                seed_everything(seed)
-                planner, observer, reset = (None, None, None) if method == "bc" else steering_planner(method, cfg, policy, device)
-                videos = out_dir / "videos" / f"{method}_seed{seed}" if seed == ec.seeds[0] and ec.videos else None
-                per_seed[str(seed)] = rollout_policy(
-                    policy, env, ec.episodes, seed=EVAL_SEED_BASE + seed, max_steps=ec.max_steps, video_dir=videos,
-                    videos=ec.videos, planner=planner, observer=observer, on_reset=reset, desc=f"{method} seed {seed}",
-                )
-            rates = np.array([r["success_rate"] for r in per_seed.values()])
-            results["methods"][method] = {"per_seed": per_seed, "mean": float(rates.mean()), "std": float(rates.std())}
-    finally:
-        env.close()
+    for method in ec.methods:
+        per_seed = {str(seed): done[method, seed] for seed in ec.seeds}
+        rates = np.array([r["success_rate"] for r in per_seed.values()])
+        results["methods"][method] = {"per_seed": per_seed, "mean": float(rates.mean()), "std": float(rates.std())}
     write_results(results, out_dir)
     return results
+

@@ -1,5 +1,6 @@
 """``lps experiment MANIFEST``: a grid of variants (the manifest plus overrides), each trained
-(finished stages are reused) and evaluated, gathered into one results table."""
+(finished stages are reused) and evaluated (finished (method, seed) results are reused),
+gathered into one results table."""
 
 from __future__ import annotations
 
@@ -31,22 +32,7 @@ def run_variant(cfg) -> dict[str, Any]:
             cfg.value.mode = stage.split(":")[1]
             stage = "value"
         stage_function(stage)(cfg)
-    out = cfg.run_dir("eval")
-    cached = out / "results.json"
-    if cached.is_file():
-        old = json.loads(cached.read_text())
-        if old.get("settings") == _eval_settings(cfg):
-            return old
-    res = evaluate(cfg, out)
-    res["settings"] = _eval_settings(cfg)
-    cached.write_text(json.dumps(res, indent=2))
-    return res
-
-
-def _eval_settings(cfg) -> dict[str, Any]:
-    import dataclasses
-
-    return dataclasses.asdict(cfg.eval)
+    return evaluate(cfg, cfg.run_dir("eval"))  # finished (method, seed) results are reused
 
 
 def run_experiment(manifest: str | Path, overrides: list[str] | None = None) -> Path:

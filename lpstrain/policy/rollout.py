@@ -101,11 +101,12 @@ def rollout_policy(
     desc: str = "rollout",
     observer: Observer | None = None,
     on_reset: Callable[[], None] | None = None,
+    position: int | None = None,
 ) -> dict[str, Any]:
     """``episodes`` closed-loop episodes; episode ``i`` is reset with
     :func:`lpsdata.sim.episode_seed` ``(seed, i)``. Writes mp4s of the first ``videos``
     episodes to ``video_dir`` when given. Returns ``{success_rate, successes, lengths,
-    seeds, episodes}``."""
+    seeds, episodes}``. ``position``: the progress bar's line, for rollouts run side by side."""
     from lpsdata.sim import episode_seed
 
     if episodes < 1:
@@ -115,7 +116,7 @@ def rollout_policy(
         raise LpsError(f"the policy needs camera {missing[0]!r}; the env renders {env.cameras}")
     plan = planner or policy_planner(policy)
     successes, lengths, seeds = [], [], []
-    bar = tqdm(range(episodes), desc=desc, unit="ep", dynamic_ncols=True)
+    bar = tqdm(range(episodes), desc=desc, unit="ep", dynamic_ncols=True, position=position)
     for i in bar:
         s = episode_seed(seed, i)
         frames: list[np.ndarray] | None = [] if video_dir is not None and i < videos else None

@@ -65,6 +65,9 @@ class EvalConfig:
     """Episode horizon in the simulator."""
     videos: int = 2
     """Rollout mp4s written per method."""
+    workers: int = 1
+    """Processes that run (method, seed) jobs side by side, each with its own simulator and
+    ``cpu_count // workers`` torch threads. Results do not depend on it."""
 
 
 PRESETS: dict[str, dict] = {

@@ -86,3 +86,38 @@ def test_experiment_grid_reuses_stages_and_writes_one_table(tmp_path, quickstart
     assert not (runs / "e2e" / "pretrain").exists() and (runs / "e2e" / "eval" / "results.json").is_file()
     assert (runs / "e2e_scratch" / "value-vanilla" / "done").is_file()
     assert "scratch: LPS, vanilla value" in (out / "results.md").read_text()
+
+
+def test_eval_reuses_finished_seeds_and_workers_give_the_same_results(tmp_path, quickstart, monkeypatch):
+    import lpstrain.evaluate as ev
+    from lpstrain.config import load_config
+
+    root, _, _ = quickstart
+    cfg = load_config(root / "tiny.yaml", [f"store={root / 'qs' / 'store.zarr'}", f"runs_dir={root / 'qs' / 'runs'}",
+                                            "eval.seeds=[0,1]", "eval.videos=0"])
+    cfg.eval.workers = 2
+    two = ev.evaluate(cfg, tmp_path / "two")
+    assert sorted(p.name for p in (tmp_path / "two" / "per_seed").iterdir()) == [
+        "bc_seed0.json", "bc_seed1.json", "lps_seed0.json", "lps_seed1.json"]
+    cfg.eval.workers = 1
+    one = ev.evaluate(cfg, tmp_path / "one")
+    assert one["methods"] == two["methods"]  # same episodes in worker processes as in this one
+
+    # finished jobs are reused: nothing runs again, and only a new seed runs
+    ran = []
+
+    def fake_job(cfg, method, seed, video_dir, position=None, threads=None):
+        ran.append((method, seed))
+        return {"success_rate": 1.0, "successes": [True], "lengths": [3], "seeds": [0], "episodes": 1}
+
+    monkeypatch.setattr(ev, "run_job", fake_job)
+    assert ev.evaluate(cfg, tmp_path / "one")["methods"] == one["methods"] and ran == []
+    cfg.eval.seeds = [0, 1, 2]
+    res = ev.evaluate(cfg, tmp_path / "one")
+    assert ran == [("bc", 2), ("lps", 2)]
+    assert res["methods"]["bc"]["per_seed"]["0"] == one["methods"]["bc"]["per_seed"]["0"]
+    # a changed setting or a retrained checkpoint makes the old results stale
+    ran.clear()
+    cfg.eval.num_plans = 2
+    ev.evaluate(cfg, tmp_path / "one")
+    assert sorted(ran) == [("lps", 0), ("lps", 1), ("lps", 2)]
