@@ -1,6 +1,6 @@
 # -sim: the paper's simulated cross-embodiment setting. The world model is pretrained on
 # robosuite Lift demos of three robots (IIWA, UR5e, Kinova3; 100 each) with optical flow of the
-# agentview camera as the action, then finetuned on 50 Panda Lift demos with the Panda's own
+# wrist (eye-in-hand) camera as the action, then finetuned on 50 Panda Lift demos with the Panda's own
 # normalized actions. The policy and the value function train on the Panda demos.
 #
 # Build the store first:
@@ -9,13 +9,43 @@
 #     lps collect robosuite --store data/lift_sim.zarr --task Lift --robot $robot --episodes 100
 #   done
 #   lps collect robosuite --store data/lift_sim.zarr --task Lift --robot Panda --episodes 50
-#   lps flow compute --store data/lift_sim.zarr --camera agentview
+#   lps flow compute --store data/lift_sim.zarr --camera robot0_eye_in_hand
 #   lps stats data/lift_sim.zarr
 #
-# Then `lps train stage=all manifest=manifests/lift_sim.yaml` (or `lps experiment` for the # The paper-style grid (`lps experiment manifests/lift_sim.yaml`): BC (the policy alone),
-# LPS* (world model trained on the target demos only) and LPS-sim* (pretrained on the three
-# other robots, finetuned on the target), at 30 and 50 target demos. The policy of a demo count
-# is shared by its three rows and the pretrained world model by every LPS-sim* row.
+# Then `lps train stage=all manifest=manifests/lift_sim.yaml`, or `lps experiment
+# manifests/lift_sim.yaml` for the paper-style grid below.
+#
+# The world model sees the wrist camera: in the agentview image the cube is a few pixels wide,
+# and a world model trained on it cannot tell a gripper closed around the cube from one closed
+# on air, so its value prefers plans that close early (measured with
+# benchmarks/steering_choice.py; see lift_sim_cpu.yaml). The policy sees both cameras.
+name: lift_sim
+store: data/lift_sim.zarr
+preset: small
+seed: 0
+data:
+  pretrain:
+    - {dataset: Lift_IIWA, weight: 1.0}
+    - {dataset: Lift_UR5e, weight: 1.0}
+    - {dataset: Lift_Kinova3, weight: 1.0}
+  target: Lift_Panda
+  heldout_episodes: 0
+  camera: robot0_eye_in_hand
+  policy_cameras: [agentview, robot0_eye_in_hand]
+world_model:
+  image_size: 64
+pretrain:
+  action_source: flow
+finetune:
+  from_pretrained: true
+  action_norm: minmax
+eval:
+  episodes: 50
+  seeds: [0, 1, 2]
+# The paper-style grid: BC (the policy alone), LPS* (world model trained on the target demos
+# only) and LPS-sim* (pretrained on the three other robots, finetuned on the target), at 30 and
+# 50 target demos. The policy of a demo count is shared by its three rows and the pretrained
+# world model by every LPS-sim* row.
 grid:
   - label: "30 demos"
     set: ["name=lift_sim_30", "data.target_episodes=30", "stage_dirs.pretrain=runs/lift_sim/pretrain"]

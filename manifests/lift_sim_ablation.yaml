@@ -17,7 +17,7 @@ data:
   target: Lift_Panda
   target_episodes: 50
   heldout_episodes: 0
-  camera: agentview
+  camera: robot0_eye_in_hand
   policy_cameras: [agentview, robot0_eye_in_hand]
 world_model:
   image_size: 64

@@ -14,8 +14,8 @@ data:
     - {dataset: Lift_Kinova3, weight: 1.0}
   target: Lift_Panda
   target_episodes: 50
-  heldout_episodes: 5
-  camera: agentview
+  heldout_episodes: 0
+  camera: robot0_eye_in_hand
   policy_cameras: [agentview, robot0_eye_in_hand]
 world_model:
   image_size: 64

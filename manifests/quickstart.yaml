@@ -1,11 +1,13 @@
 # Quickstart: the whole chain in minutes on a CPU (`lps quickstart` runs it end to end).
 # World-model pretraining on scripted robosuite Lift demos of two robots (IIWA, UR5e) with optical
 # flow as the action, finetuning on the Panda with its own actions. The store is built by
-# `lps quickstart`; by hand:
+# `lps quickstart`. The world model sees the wrist camera, where the cube between the fingers is
+# visible (lift_sim_cpu.yaml says what a world model of the agentview image gets wrong); the
+# policy sees both cameras. By hand:
 #
 #   for robot in IIWA UR5e; do lps collect robosuite --store data/quickstart.zarr --task Lift --robot $robot --episodes 12 --image-size 64; done
 #   lps collect robosuite --store data/quickstart.zarr --task Lift --robot Panda --episodes 30 --image-size 64
-#   lps flow compute --store data/quickstart.zarr --camera agentview
+#   lps flow compute --store data/quickstart.zarr --camera robot0_eye_in_hand
 #   lps stats data/quickstart.zarr
 #   lps train stage=all manifest=manifests/quickstart.yaml
 name: quickstart
@@ -18,7 +20,7 @@ data:
     - {dataset: Lift_UR5e, weight: 1.0}
   target: Lift_Panda
   heldout_episodes: 2
-  camera: agentview
+  camera: robot0_eye_in_hand
 world_model:
   # a little wider than `tiny` so that the open-loop report shows something after minutes
   image_size: 32
