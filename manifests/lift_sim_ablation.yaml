@@ -1,8 +1,9 @@
 # Value-function ablation of the paper (Lift, Panda target, -sim pretraining): the same world
 # model and policy steered by values trained three ways - `vanilla` (expert states only),
 # `bootstrap` (policy states labelled with the expert reward) and `lps` (Algorithm 1).
-# Reuses the stages of `lps experiment manifests/lift_sim.yaml` (50-demo variant); only the two
-# ablation values are trained here.
+# Reuses the stages and the finished BC / LPS evaluations of `lps experiment
+# manifests/lift_sim.yaml` (50-demo variant); only the two ablation values are trained and
+# evaluated here.
 #
 #   lps experiment manifests/lift_sim_ablation.yaml
 name: lift_sim_ablation
@@ -26,6 +27,7 @@ stage_dirs:
   policy: runs/lift_sim_50/policy
   finetune: runs/lift_sim_50/finetune
   value: runs/lift_sim_50/value
+  eval: runs/lift_sim_50/eval
 grid:
   - label: "50 demos"
     methods: [bc, vanilla, bootstrap, lps]

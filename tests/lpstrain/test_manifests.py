@@ -26,16 +26,24 @@ def test_manifest_and_its_variants_load(path):
         assert variant.data.target == cfg.data.target
 
 
-def test_paper_manifests_agree_with_the_runs_they_reuse():
-    """The ablation and horizon grids reuse the stages of lift_sim.yaml's 50-demo variant, so
-    they must describe the same data, camera and world model."""
+@pytest.mark.parametrize("name, base, demos", [("lift_sim_ablation.yaml", "lift_sim.yaml", 50),
+                                              ("lift_sim_horizon.yaml", "lift_sim.yaml", 50),
+                                              ("lift_sim_cpu_ablation.yaml", "lift_sim_cpu.yaml", 30)])
+def test_grids_agree_with_the_runs_they_reuse(name, base, demos):
+    """The ablation and horizon grids reuse the stages of a variant of another manifest's grid,
+    so they must describe the same data, camera and world model (and, where they reuse its
+    evaluations, the same evaluation settings)."""
     root = MANIFESTS[0].parent
     lift = load_config(root / "lift_sim.yaml")
     assert (lift.name, lift.store, lift.data.target) == ("lift_sim", "data/lift_sim.zarr", "Lift_Panda")
-    fifty = next(load_config(root / "lift_sim.yaml", v.set) for v in lift.grid if "data.target_episodes=50" in v.set)
-    for name in ("lift_sim_ablation.yaml", "lift_sim_horizon.yaml"):
-        cfg = load_config(root / name)
-        assert cfg.stage_dirs["finetune"] == str(fifty.run_dir("finetune"))
-        assert (cfg.store, cfg.data.camera, cfg.data.target_episodes, cfg.data.heldout_episodes) == (
-            fifty.store, fifty.data.camera, fifty.data.target_episodes, fifty.data.heldout_episodes)
-        assert cfg.world_model == fifty.world_model
+    grid = load_config(root / base).grid
+    variant = next(load_config(root / base, v.set) for v in grid
+                   if f"data.target_episodes={demos}" in v.set and "finetune.from_pretrained=false" not in v.set)
+    cfg = load_config(root / name)
+    assert cfg.stage_dirs["finetune"] == str(variant.run_dir("finetune"))
+    assert cfg.stage_dirs["pretrain"] == str(variant.run_dir("pretrain"))
+    assert (cfg.store, cfg.data.camera, cfg.data.target_episodes, cfg.data.heldout_episodes) == (
+        variant.store, variant.data.camera, variant.data.target_episodes, variant.data.heldout_episodes)
+    assert cfg.world_model == variant.world_model and cfg.value == variant.value
+    if "eval" in cfg.stage_dirs:
+        assert cfg.stage_dirs["eval"] == str(variant.run_dir("eval")) and cfg.eval == variant.eval
