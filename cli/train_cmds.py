@@ -56,7 +56,8 @@ def eval_cmd(
     args: list[str] = typer.Argument(
         None,
         help="manifest=PATH, then key=value overrides (e.g. eval.methods=bc,lps eval.episodes=50 "
-        "eval.seeds=0,1,2). The short forms methods=, episodes=, seeds= set the eval.* keys.",
+        "eval.seeds=0,1,2). The short forms methods=, episodes=, seeds=, num_plans=, workers= set the "
+        "eval.* keys. Finished (method, seed) results are reused; workers=N runs N at a time.",
     ),
 ) -> None:
     """Closed-loop evaluation in robosuite: success rates per method over seeds, a results
@@ -65,7 +66,7 @@ def eval_cmd(
     from lpstrain.evaluate import evaluate
 
     manifest, rest = split_args(args or [])
-    short = {"methods", "episodes", "seeds", "num_plans"}
+    short = {"methods", "episodes", "seeds", "num_plans", "workers"}
     kv = [f"eval.{a}" if a.split("=", 1)[0] in short else a for a in rest]
     cfg = load_config(manifest, kv)
     evaluate(cfg)

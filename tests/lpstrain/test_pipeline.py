@@ -121,3 +121,19 @@ def test_eval_reuses_finished_seeds_and_workers_give_the_same_results(tmp_path, 
     cfg.eval.num_plans = 2
     ev.evaluate(cfg, tmp_path / "one")
     assert sorted(ran) == [("lps", 0), ("lps", 1), ("lps", 2)]
+
+
+def test_eval_command_reuses_the_finished_results(quickstart):
+    from typer.testing import CliRunner
+
+    from cli.main import app
+
+    root, ev, _ = quickstart
+    cached = sorted(p.name for p in (ev / "per_seed").iterdir())
+    assert cached == ["bc_seed0.json", "lps_seed0.json"]
+    before = {p.name: p.stat().st_mtime_ns for p in (ev / "per_seed").iterdir()}
+    res = CliRunner().invoke(app, ["eval", f"manifest={root / 'tiny.yaml'}", f"store={root / 'qs' / 'store.zarr'}",
+                                   f"runs_dir={root / 'qs' / 'runs'}", "methods=bc,lps", "seeds=0", "workers=2"])
+    assert res.exit_code == 0, res.output
+    assert "| BC (Diffusion Policy) |" in res.output and "| LPS |" in res.output
+    assert {p.name: p.stat().st_mtime_ns for p in (ev / "per_seed").iterdir()} == before  # nothing ran again
