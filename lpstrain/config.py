@@ -64,7 +64,9 @@ class DataConfig:
     heldout_episodes: int = 0
     """The last K target episodes are never trained on (open-loop prediction reports use them)."""
     camera: str = "agentview"
-    """Camera the world model sees (and whose flow is its pretraining action)."""
+    """Camera the world model sees (and whose flow is its pretraining action). For grasping, a
+    wrist camera lets it see whether the object is between the fingers, which a small agentview
+    image does not (the Lift manifests use ``robot0_eye_in_hand``; ``lift_sim_cpu.yaml`` says why)."""
     policy_cameras: list[str] = field(default_factory=lambda: ["agentview", "robot0_eye_in_hand"])
     """Cameras the diffusion policy sees."""
     num_workers: int = 0
