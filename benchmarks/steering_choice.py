@@ -99,8 +99,8 @@ def main() -> None:
                 chosen_dev.append((d.plans[d.best] - d.plans.mean(0)).mean(0))
                 expert_dev.append((expert - d.plans.mean(0)).mean(0))
     summary = {k: round(float(np.nanmean([r[k] for r in rows])), 4) for k in rows[0]}
-    res = {"run": str(run), "policy": str(args.policy or run / "policy"), "value": str(args.value or run / "value"), "decisions": len(rows), "plans": args.plans,
-           "horizon": args.horizon, "context": context, "mean": summary,
+    res = {"run": str(run), "policy": str(args.policy or run / "policy"), "value": str(args.value or run / "value"),
+           "decisions": len(rows), "plans": args.plans, "horizon": args.horizon, "context": context, "mean": summary,
            "chosen_minus_mean_plan": np.round(np.mean(chosen_dev, 0), 4).tolist(),
            "expert_minus_mean_plan": np.round(np.mean(expert_dev, 0), 4).tolist()}
     print(json.dumps(res, indent=2))

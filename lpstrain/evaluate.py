@@ -10,7 +10,8 @@ The simulator is the same env factory that collected the target data
 (:func:`lpsdata.sim.make_env_from_dataset`); evaluation seeds are a stream separate from the
 collection seeds, so no evaluation episode starts where a demonstration did. Writes to
 ``runs/<experiment>/eval/``: ``results.json``, ``results.md`` (the paper's table layout),
-``success.png`` (bars with error bars) and ``videos/<method>_seed<S>/episode_<I>_<outcome>.mp4``.
+``success.png`` (bars with error bars), ``videos/<method>_seed<S>/episode_<I>_<outcome>.mp4`` and
+``per_seed/<method>_seed<S>.json`` (each job's result with what it depends on, reused by later runs).
 Episodes run through :func:`lpstrain.policy.rollout.rollout_policy`, the same loop as the BC
 baseline's rollouts: steering methods only swap in their planner and observer.
 """
@@ -108,13 +109,6 @@ def run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int |
         env.close()
 
 
-def _worker_job(cfg_dict: dict[str, Any], method: str, seed: int, video_dir: str | None, position: int, threads: int):
-    from lpstrain.config import ExperimentConfig, from_dict
-
-    cfg = from_dict(ExperimentConfig, cfg_dict, "evaluation worker")
-    return run_job(cfg, method, seed, Path(video_dir) if video_dir else None, position, threads)
-
-
 def evaluate(cfg, out_dir: Path | None = None) -> dict[str, Any]:
     """Evaluate every method of ``cfg.eval.methods`` over ``cfg.eval.seeds``; write the artifacts.
 
@@ -166,9 +160,8 @@ def evaluate(cfg, out_dir: Path | None = None) -> dict[str, Any]:
     else:
         threads = max(1, (os.cpu_count() or 1) // workers)
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(_worker_job, cfg.to_dict(), method, seed,
-                                   str(video_dir(method, seed)) if video_dir(method, seed) else None, i % workers, threads):
-                       (method, seed, key) for i, (method, seed, key) in enumerate(todo)}
+            futures = {pool.submit(run_job, cfg, method, seed, video_dir(method, seed), i % workers, threads): (method, seed, key)
+                       for i, (method, seed, key) in enumerate(todo)}
             for fut in as_completed(futures):
                 keep(*futures[fut], fut.result())
 
@@ -181,4 +174,3 @@ def evaluate(cfg, out_dir: Path | None = None) -> dict[str, Any]:
         results["methods"][method] = {"per_seed": per_seed, "mean": float(rates.mean()), "std": float(rates.std())}
     write_results(results, out_dir)
     return results
-
