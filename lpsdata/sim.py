@@ -51,6 +51,10 @@ DEFAULT_CAMERAS = ("agentview", "robot0_eye_in_hand")
 DEFAULT_IMAGE_SIZE = 84
 DEFAULT_CONTROL_FREQ = 20
 DEFAULT_HORIZON = {"Lift": 200, "PickPlaceCan": 400}
+# Evaluation horizons as robomimic's own rollouts use them (its paper configs: 400 steps for
+# Lift, PickPlaceCan and NutAssemblySquare, 700 for TwoArmTransport). Collection keeps the
+# shorter DEFAULT_HORIZON: the scripted experts finish well inside it.
+EVAL_HORIZON = {"Lift": 400, "PickPlaceCan": 400, "NutAssemblySquare": 400, "TwoArmTransport": 700}
 ACTION_NAMES = ["dx", "dy", "dz", "dax", "day", "daz", "gripper"]
 ACTION_KIND = "eef_delta"
 CONTROLLER = "BASIC/OSC_POSE"
