@@ -4,30 +4,34 @@ latency does not depend on them).
 
     python benchmarks/steering_latency.py [--plans 16 64 256] [--horizon 16] [--repeats 5]
 
-Reports per B: policy sampling time, steering decision time, their ratio (goal <= 1.5), and
-the reference diffusion_policy's plain sampling time measured on this machine kind
-(0.29 s at B=16, 0.89 s at B=64, 3.7 s at B=256; ../shared/ENVIRONMENT.md).
+Reports per B: policy sampling time, steering decision time and their ratio (goal <= 1.5).
+With ``--reference`` (a checkout or git directory of real-stanford/diffusion_policy, read at run
+time; see ``benchmarks/dp_reference.py`` and ``policy_speed.py`` for the environment it needs)
+the reference's own ``predict_action`` of B plans (B copies of the observation, DDIM-10, same
+UNet sizes) is timed in the same loop, and the steering decision is reported against it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import statistics
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from lpsdata.stats import Normalizer
-from lpstrain.config import load_config
-from lpstrain.policy.model import DiffusionPolicy
-from lpstrain.steering import Steering
-from lpstrain.value.model import RobustValue
-from lpstrain.world_model.model import WorldModel
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
-REFERENCE = {16: 0.29, 64: 0.89, 256: 3.7}
+from benchmarks.dp_reference import ReferencePolicy, reference_dir  # noqa: E402
+from lpsdata.stats import Normalizer  # noqa: E402
+from lpstrain.config import load_config  # noqa: E402
+from lpstrain.policy.model import DiffusionPolicy  # noqa: E402
+from lpstrain.steering import Steering  # noqa: E402
+from lpstrain.value.model import RobustValue  # noqa: E402
+from lpstrain.world_model.model import WorldModel  # noqa: E402
 
 
 def best_of(fn, repeats: int) -> float:
@@ -47,6 +51,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--preset", default="small")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--reference", default=None, help="checkout or git directory of real-stanford/diffusion_policy")
     ap.add_argument("--out", default="benchmarks/results/steering_latency.json")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -64,8 +69,12 @@ def main() -> None:
     frames = {c: rng.integers(0, 255, (2, size, size, 3), dtype=np.uint8) for c in cams}
     obs = {**{f"image_{c}": f for c, f in frames.items()}, "proprio": rng.normal(size=(2, P)).astype(np.float32)}
     batch = {k: torch.as_tensor(v)[None] for k, v in obs.items()}
+    ref = None
+    if args.reference:
+        ref = ReferencePolicy(reference_dir(args.reference), cams, size, policy.encoder.crop_size, P, A,
+                              list(cfg.policy.down_dims), cfg.policy.step_embed_dim, inference_steps=10)
     out = {"preset": args.preset, "horizon": args.horizon, "threads": args.threads, "torch": torch.__version__,
-           "policy_inference_steps": cfg.policy.inference_steps, "rows": []}
+           "policy_inference_steps": cfg.policy.inference_steps, "reference": args.reference, "rows": []}
     for B in args.plans:
         st = Steering(wm, act_norm, policy, rv, num_plans=B, horizon=args.horizon)
         st.observe(frames["agentview"][-1], None)
@@ -74,10 +83,15 @@ def main() -> None:
             t_steer = best_of(lambda: st.plan(obs), args.repeats)
             plans = policy.sample(batch, num_samples=B)[:, : args.horizon]
             t_score = best_of(lambda: st.score(plans), args.repeats)
+            if ref is not None:
+                ref_obs = ref.batch({k: v.expand(B, *v.shape[1:]).contiguous() for k, v in batch.items()})["obs"]
+                t_ref = best_of(lambda: ref.predict_action(ref_obs), args.repeats)
         row = {"B": B, "policy_sample_s": t_policy, "steering_decision_s": t_steer, "imagine_and_score_s": t_score,
-               "ratio_steering_over_sampling": t_steer / t_policy, "reference_diffusion_policy_sample_s": REFERENCE.get(B)}
-        if B in REFERENCE:
-            row["ratio_steering_over_reference_sampling"] = t_steer / REFERENCE[B]
+               "ratio_steering_over_sampling": t_steer / t_policy}
+        if ref is not None:
+            row["reference_sample_s"] = t_ref
+            row["ratio_steering_over_reference_sampling"] = t_steer / t_ref
+            row["ratio_sampling_over_reference_sampling"] = t_policy / t_ref
         out["rows"].append(row)
         print(json.dumps(row))
     try:

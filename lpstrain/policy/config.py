@@ -24,6 +24,8 @@ class PolicyConfig:
     encoder_channels: list[int] = field(default_factory=lambda: [32, 64, 128, 256])
     """Channels of the ResNet stages of the image encoder (one residual block per stage; every
     stage after the first halves the resolution)."""
+    encoder_blocks: int = 1
+    """Residual blocks per encoder stage (2 with channels 64/128/256/512 is ResNet-18's trunk)."""
     stem_pool: bool = True
     """Max-pool after the image encoder's stride-2 stem (ResNet layout; off for tiny images)."""
     num_keypoints: int = 32

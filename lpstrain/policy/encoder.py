@@ -61,7 +61,8 @@ class SpatialSoftmax(nn.Module):
 class ImageEncoder(nn.Module):
     """One camera: (N, 3, S, S) float in [-1, 1] -> (N, feature_dim)."""
 
-    def __init__(self, channels: list[int], num_keypoints: int, feature_dim: int, stem_pool: bool = True):
+    def __init__(self, channels: list[int], num_keypoints: int, feature_dim: int, stem_pool: bool = True,
+                 blocks_per_stage: int = 1):
         super().__init__()
         c0 = channels[0]
         # ResNet layout: a stride-2 stem and a max-pool bring 76 px crops to 19 px before the first
@@ -73,8 +74,9 @@ class ImageEncoder(nn.Module):
         blocks = []
         cin = c0
         for i, c in enumerate(channels):
-            blocks.append(BasicBlock(cin, c, stride=1 if i == 0 else 2))
-            cin = c
+            for j in range(blocks_per_stage):
+                blocks.append(BasicBlock(cin, c, stride=2 if i > 0 and j == 0 else 1))
+                cin = c
         self.blocks = nn.Sequential(*blocks)
         self.pool = SpatialSoftmax(cin, num_keypoints)
         self.out = nn.Linear(2 * num_keypoints, feature_dim)
@@ -122,6 +124,7 @@ class ObsEncoder(nn.Module):
         proprio_center: torch.Tensor | None = None,
         proprio_scale: torch.Tensor | None = None,
         stem_pool: bool = True,
+        blocks_per_stage: int = 1,
     ):
         super().__init__()
         self.cameras = list(cameras)
@@ -129,7 +132,7 @@ class ObsEncoder(nn.Module):
         self.image_size = image_size
         self.crop_size = max(1, int(round(crop * image_size)))
         self.proprio_dim = proprio_dim
-        self.nets = nn.ModuleDict({cam: ImageEncoder(channels, num_keypoints, feature_dim, stem_pool) for cam in self.cameras})
+        self.nets = nn.ModuleDict({cam: ImageEncoder(channels, num_keypoints, feature_dim, stem_pool, blocks_per_stage) for cam in self.cameras})
         center = proprio_center if proprio_center is not None else torch.zeros(proprio_dim)
         scale = proprio_scale if proprio_scale is not None else torch.ones(proprio_dim)
         self.register_buffer("proprio_center", center.float().reshape(proprio_dim), persistent=False)

@@ -75,7 +75,7 @@ class DiffusionPolicy(nn.Module):
         ps = torch.from_numpy(proprio_normalizer.scale) if proprio_dim else None
         self.encoder = ObsEncoder(
             self.cameras, cfg.obs_horizon, cfg.image_size, cfg.crop, list(cfg.encoder_channels),
-            cfg.num_keypoints, cfg.image_feature_dim, proprio_dim, pc, ps, cfg.stem_pool,
+            cfg.num_keypoints, cfg.image_feature_dim, proprio_dim, pc, ps, cfg.stem_pool, cfg.encoder_blocks,
         )
         self.unet = ConditionalUnet1D(
             action_dim, self.encoder.cond_dim, list(cfg.down_dims), cfg.kernel_size, cfg.n_groups, cfg.step_embed_dim
