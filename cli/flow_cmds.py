@@ -20,17 +20,22 @@ def compute(
     workers: int = typer.Option(1, "--workers", "-w", help="Processes computing flow (this process writes)."),
     dtype: str = typer.Option("float16", "--dtype", help="Stored dtype: float16 (pixels) or int16 (1/64 px units); readers decode either."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Delete flow computed with other settings and recompute it all."),
+    param: Optional[list[str]] = typer.Option(
+        None, "--param", "-p",
+        help="KEY=VALUE parameter of the method (repeat the option), e.g. patch_size=8; every method also takes "
+             "still_threshold=T (grey levels) and still_radius=R (px): the still-pixel gate, which zeroes the flow "
+             "where no pixel within R px changed by more than T (a fixed camera's static scene; off by default)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Compute flow_<camera> for every frame (t -> t+1), resuming where an earlier run stopped.
 
     Flow is zero at each episode's last frame. Per-episode progress is kept in
     meta/flow_done_<camera>; the method and its parameters in the dataset attrs."""
-    from lpsdata.flow import compute_flow
+    from lpsdata.flow import compute_flow, parse_params
 
     reports = compute_flow(
         store, datasets=dataset, camera=camera, method=method, workers=workers, dtype=dtype,
-        overwrite=overwrite, progress=not quiet,
+        overwrite=overwrite, progress=not quiet, params=parse_params(param or []),
     )
     for r in reports:
         typer.echo(

@@ -57,6 +57,7 @@ from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
+import yaml
 
 from lpsdata.errors import LpsError
 from lpsdata.schema import array_dir, flow_key, image_key
@@ -257,19 +258,63 @@ def method_names() -> list[str]:
     return list(METHODS)
 
 
+# The still-pixel gate, a parameter of every method (recorded only when on, so that flow
+# computed without it keeps its recorded settings). A fixed camera's static scene should have
+# zero flow, but every method spreads some of the moving arm's flow over the blank table around
+# it (benchmarks/flow_background.py measures how much). The gate zeroes the flow of pixels whose
+# grey level changes by at most ``still_threshold`` between the two frames anywhere within
+# ``still_radius`` pixels: nothing there moved that the camera could see.
+GATE_PARAMS = {"still_threshold": 0.0, "still_radius": 2}
+
+
 def resolve_method(name: str, params: dict[str, Any] | None = None) -> tuple[FlowMethod, dict[str, Any]]:
     """Look a method up and merge parameter overrides into its defaults; raises LpsError for an
-    unknown method, an unknown parameter, or a method this installation cannot run."""
+    unknown method, an unknown parameter, or a method this installation cannot run. The
+    still-pixel gate's parameters (:data:`GATE_PARAMS`) apply to every method and appear in the
+    result only when the gate is on (``still_threshold > 0``)."""
     if name not in METHODS:
         raise LpsError(f"unknown flow method {name!r} (choose from: {', '.join(METHODS)})")
     m = METHODS[name]
-    unknown = sorted(set(params or {}) - set(m.defaults))
+    params = dict(params or {})
+    unknown = sorted(set(params) - set(m.defaults) - set(GATE_PARAMS))
     if unknown:
-        raise LpsError(f"flow method {name!r} has no parameter(s) {unknown} (it has {sorted(m.defaults)})")
+        raise LpsError(f"flow method {name!r} has no parameter(s) {unknown} (it has {sorted([*m.defaults, *GATE_PARAMS])})")
+    gate = {k: params.pop(k, v) for k, v in GATE_PARAMS.items()}
+    try:
+        gate = {"still_threshold": float(gate["still_threshold"]), "still_radius": int(gate["still_radius"])}
+    except (TypeError, ValueError):
+        raise LpsError(f"flow parameters still_threshold / still_radius must be numbers, got {gate}") from None
+    if gate["still_threshold"] < 0 or gate["still_radius"] < 0:
+        raise LpsError(f"flow parameters still_threshold / still_radius must be >= 0, got {gate}")
     missing = m.available()
     if missing:
         raise LpsError(missing)
-    return m, {**m.defaults, **(params or {})}
+    return m, {**m.defaults, **params, **(gate if gate["still_threshold"] > 0 else {})}
+
+
+def parse_params(items: Sequence[str]) -> dict[str, Any]:
+    """``["key=value", ...]`` (the command line's ``--param``) -> a dict; values are read as
+    YAML scalars (``8`` an int, ``0.5`` a float, ``true`` a bool)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise LpsError(f"flow parameter {item!r} is not KEY=VALUE")
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise LpsError(f"flow parameter {item!r}: {value!r} is not a value") from None
+    return out
+
+
+def still_gate(prev: np.ndarray, nxt: np.ndarray, flow: np.ndarray, threshold: float, radius: int) -> np.ndarray:
+    """``flow`` with zeros where no grey level within ``radius`` px changed by more than
+    ``threshold`` between the gray frames ``prev`` and ``nxt`` (in place; returned)."""
+    changed = (cv2.absdiff(prev, nxt) > threshold).astype(np.uint8)
+    if radius > 0:
+        changed = cv2.dilate(changed, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1)))
+    flow[changed == 0] = 0.0
+    return flow
 
 
 def get_method(name: str = DEFAULT_METHOD, **params: Any) -> FlowFn:
@@ -277,14 +322,16 @@ def get_method(name: str = DEFAULT_METHOD, **params: Any) -> FlowFn:
 
     The returned function holds an OpenCV object: build one per process/thread."""
     m, p = resolve_method(name, params)
-    fn = m.build(p)
+    fn = m.build({k: v for k, v in p.items() if k not in GATE_PARAMS})
+    threshold, radius = p.get("still_threshold", 0.0), p.get("still_radius", 0)
 
     def flow(prev: np.ndarray, nxt: np.ndarray) -> np.ndarray:
         a, b = to_gray(prev), to_gray(nxt)
         if a.shape != b.shape:
             raise ValueError(f"frames differ in size: {a.shape} vs {b.shape}")
         m.check_size(*a.shape[:2])
-        return fn(a, b)
+        out = fn(a, b)
+        return still_gate(a, b, out, threshold, radius) if threshold > 0 else out
 
     flow.__name__ = name.replace("-", "_")
     return flow
