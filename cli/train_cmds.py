@@ -2,11 +2,20 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import typer
 
 from cli.common import app, user_errors
 
 _KV = {"allow_extra_args": True, "ignore_unknown_options": True}
+
+FORCE_HELP = (
+    "A run directory whose settings differ from these (its config.json) is moved aside to "
+    "<dir>.replaced-<time> (nothing is deleted) and its stage trains again from step 0 in the same "
+    "place; stages whose settings match are still resumed or reused. Without it such a run is an "
+    "error naming the changed keys."
+)
 
 
 def split_args(args: list[str]) -> tuple[str | None, list[str]]:
@@ -29,10 +38,15 @@ def train(
         help="stage=pretrain|policy|finetune|value|all, manifest=PATH, then key=value overrides of "
         "the manifest (e.g. finetune.steps=2000 preset=tiny device=cuda).",
     ),
+    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
 ) -> None:
-    """Train one stage (or all) of an experiment. Runs resume from their last checkpoint."""
+    """Train one stage (or all) of an experiment. Runs resume from their last checkpoint; a
+    finished stage is reused. Both need the run's settings unchanged (its config.json): a
+    changed setting is an error naming it, unless --force. Device, loader workers, autocast and
+    the log / checkpoint intervals may change between sessions of a run."""
     from lpsdata.errors import LpsError
     from lpstrain.config import load_config
+    from lpstrain.runs import replace_changed_runs
     from lpstrain.stages import run_stage
 
     manifest, rest = split_args(args or [])
@@ -46,8 +60,9 @@ def train(
     if stage is None:
         raise LpsError("lps train needs stage=pretrain|policy|finetune|value|all")
     cfg = load_config(manifest, kv)
-    for run_dir in run_stage(stage, cfg):
-        typer.echo(f"{run_dir}")
+    with replace_changed_runs() if force else contextlib.nullcontext():
+        for run_dir in run_stage(stage, cfg):
+            typer.echo(f"{run_dir}")
 
 
 @app.command("eval", context_settings=_KV)
@@ -80,12 +95,16 @@ def eval_cmd(
 def experiment(
     manifest: str = typer.Argument(..., help="Manifest with a `grid` of variants (e.g. manifests/lift_sim.yaml)."),
     args: list[str] = typer.Argument(None, help="key=value overrides applied to every variant."),
+    force: bool = typer.Option(False, "--force", help=FORCE_HELP),
 ) -> None:
     """Run a grid of variants (train what is missing, reuse finished stages, evaluate) and
-    write one results table to runs/<experiment>/experiment/."""
+    write one results table to runs/<experiment>/experiment/. A stage is reused only when its
+    settings are unchanged (see `lps train --help`)."""
     from lpstrain.experiment import run_experiment
+    from lpstrain.runs import replace_changed_runs
 
-    out = run_experiment(manifest, list(args or []))
+    with replace_changed_runs() if force else contextlib.nullcontext():
+        out = run_experiment(manifest, list(args or []))
     typer.echo((out / "results.md").read_text())
     typer.echo(f"artifacts: {out}")
 

@@ -27,6 +27,7 @@ import yaml
 from lpsdata.errors import LpsError
 from lpstrain.policy.config import PolicyConfig
 from lpstrain.policy.config import PRESETS as POLICY_PRESETS
+from lpstrain.ranges import FieldError, dir_name, non_negative, path_text, path_values, positive
 from lpstrain.value.config import PRESETS as VALUE_PRESETS
 from lpstrain.value.config import EvalConfig, ValueConfig
 from lpstrain.world_model.config import PRESETS as WM_PRESETS
@@ -47,6 +48,10 @@ class MixtureItem:
     """Store holding the dataset (default: the experiment's ``store``)."""
     episodes: int | None = None
     """Use only the first N episodes (``None``: all)."""
+
+    def __post_init__(self) -> None:
+        positive(self, "weight", "episodes")
+        path_text(self, "store")
 
 
 @dataclass
@@ -71,6 +76,11 @@ class DataConfig:
     """Cameras the diffusion policy sees."""
     num_workers: int = 0
     """DataLoader worker processes."""
+
+    def __post_init__(self) -> None:
+        positive(self, "target_episodes")
+        non_negative(self, "heldout_episodes", "num_workers")
+        path_text(self, "target_store")
 
 
 @dataclass
@@ -115,6 +125,11 @@ class ExperimentConfig:
     (e.g. ``{pretrain: runs/lift_sim/pretrain}``)."""
     grid: list[GridVariant] = field(default_factory=list)
     """Variants run by ``lps experiment`` (ignored by ``lps train`` / ``lps eval``)."""
+
+    def __post_init__(self) -> None:
+        dir_name(self, "name")  # runs go to <runs_dir>/<name>/<stage>/: never outside runs_dir
+        path_text(self, "store", "runs_dir")
+        path_values(self, "stage_dirs")
 
     def run_dir(self, stage: str) -> Path:
         if stage in self.stage_dirs:
@@ -225,7 +240,10 @@ def from_dict(cls: type, data: Any, where: str, prefix: str = "") -> Any:
     ]
     if missing:
         raise LpsError(f"{where}: missing key {prefix}{missing[0]!r}")
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)  # each section's __post_init__ checks its ranges
+    except FieldError as e:
+        raise LpsError(f"{where}: {prefix}{e.field}: {e.message}") from None
 
 
 def _show(v: Any) -> str:
@@ -314,3 +332,74 @@ def save_config(cfg: ExperimentConfig, path: str | Path) -> None:
 def config_from_json(path: str | Path) -> ExperimentConfig:
     """Read a run's ``config.json`` back into a typed config."""
     return from_dict(ExperimentConfig, json.loads(Path(path).read_text()), str(path))
+
+
+# ---------------------------------------------------------------------------- run identity
+TARGET_KEYS = ("store", "data.target", "data.target_store", "data.target_episodes", "data.heldout_episodes")
+"""The target robot's training episodes."""
+
+RUN_INDEPENDENT_KEYS = ("device", "data.num_workers", "log_every", "ckpt_every", "keep_checkpoints", "amp",
+                        "finetune.pretrained_run")
+"""Settings that change how a run is computed, not what it computes, and may differ between
+the sessions of one run: the device and autocast (``amp``), loader workers, how often metrics
+and checkpoints are written and how many are kept (a resume is exact whatever they are), and
+where the pretrained run is read from. A bare name (``log_every``) matches it in every section."""
+
+
+def stage_keys(stage: str, config: dict[str, Any]) -> tuple[str, ...]:
+    """The settings (key prefixes) that define ``stage``'s run for a resolved config (as in
+    ``config.json``): what a resumed or reused run directory must have been made with.
+
+    Each stage has its own section and the data it reads; the finetune stage adds the pretrain
+    stage's keys when it starts from it, the value stage (``value``, ``value-<mode>``) the
+    finetune and policy stages' keys, so a finished stage made before an upstream setting
+    changed no longer matches. Not in any stage's keys: where runs go (``name``, ``runs_dir``,
+    ``stage_dirs``), the ``preset`` (its values are compared one by one), ``eval`` (results
+    are cached by their own settings), ``grid`` and :data:`RUN_INDEPENDENT_KEYS`."""
+    if stage == "pretrain":
+        keys = ["seed", "store", "data.pretrain", "data.camera", "world_model", "pretrain"]
+        if config.get("world_model", {}).get("action_dim") == 0:  # |A| is the target dataset's
+            keys += ["data.target", "data.target_store"]
+        if config.get("pretrain", {}).get("action_source") == "eef":
+            keys.append("finetune.action_norm")
+        return tuple(keys)
+    if stage == "policy":
+        return ("seed", *TARGET_KEYS, "data.policy_cameras", "policy")
+    if stage == "finetune":
+        upstream = stage_keys("pretrain", config) if config.get("finetune", {}).get("from_pretrained") else ()
+        return tuple(dict.fromkeys((*upstream, "seed", *TARGET_KEYS, "data.camera", "world_model", "finetune")))
+    if stage == "value" or stage.startswith("value-"):
+        return tuple(dict.fromkeys((*stage_keys("finetune", config), *stage_keys("policy", config), "value")))
+    raise LpsError(f"unknown stage {stage!r} (valid: pretrain, policy, finetune, value)")
+
+
+def _flatten(node: Any, prefix: str, out: dict[str, Any]) -> dict[str, Any]:
+    if isinstance(node, dict) and node:
+        for k, v in node.items():
+            _flatten(v, f"{prefix}.{k}" if prefix else str(k), out)
+    else:
+        out[prefix] = node
+    return out
+
+
+def _independent(key: str) -> bool:
+    parts = key.split(".")
+    return any(key == k or key.startswith(k + ".") or ("." not in k and k in parts[1:]) for k in RUN_INDEPENDENT_KEYS)
+
+
+def config_differences(old: dict[str, Any], new: dict[str, Any], stage: str | None = None) -> list[tuple[str, Any, Any]]:
+    """``(key, old value, new value)`` for each setting of ``stage``'s run (:func:`stage_keys`;
+    every key when ``stage`` is None) that differs between two resolved configs (as in
+    ``config.json``). A key that only one of them has (a field added or removed since the old
+    run was made) is not compared."""
+    a, b = _flatten(old, "", {}), _flatten(new, "", {})
+    prefixes = None if stage is None else stage_keys(stage, new)
+    out = []
+    for key in sorted(set(a) & set(b)):
+        if _independent(key):
+            continue
+        if prefixes is not None and not any(key == p or key.startswith(p + ".") for p in prefixes):
+            continue
+        if a[key] != b[key]:
+            out.append((key, a[key], b[key]))
+    return out

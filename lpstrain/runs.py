@@ -3,7 +3,8 @@ shares, written once.
 
 A run directory (``runs/<experiment>/<stage>/``)::
 
-    config.json                 resolved manifest, written before step 0
+    config.json                 resolved manifest, written before step 0, never rewritten
+    lock                        held (flock) by the process training the run; holds its pid
     metrics.jsonl               one JSON object per logged step
     checkpoints/<step>/
         model.safetensors       weights of every module, keys "<module>.<param>"
@@ -19,23 +20,35 @@ A run directory (``runs/<experiment>/<stage>/``)::
 
 A checkpoint is written into a temporary directory and renamed into place, then ``last`` is
 moved: a kill at any moment leaves the previous checkpoint usable. No pickles anywhere.
+
+A run is what its ``config.json`` says: a resumed or reused run whose settings differ (those of
+:func:`lpstrain.config.stage_keys`) is an error naming the keys, unless the caller runs inside
+:func:`replace_changed_runs` (``lps train --force``), which moves the old directory aside and
+starts again. Every file read back is verified: a damaged or non-finite checkpoint is an error
+naming the file, and a resume falls back to the newest checkpoint that loads whole.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import random
 import shutil
+import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from safetensors.torch import load_file, save_file
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save
 
 from lpsdata.errors import LpsError
+from lpstrain.config import config_differences
 
 
 # ---------------------------------------------------------------------------- seeding / device
@@ -99,18 +112,53 @@ def _unflatten_state(skel: Any, tensors: dict[str, torch.Tensor]) -> Any:
     return skel
 
 
+def write_safetensors(path: Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str] | None = None) -> None:
+    """``tensors`` as a safetensors file, with the permissions of any file this process writes
+    (``save_file`` makes its files owner-only)."""
+    Path(path).write_bytes(save(tensors, metadata=metadata))
+
+
+def read_safetensors(path: Path) -> dict[str, torch.Tensor]:
+    """Every tensor of a safetensors file; a missing, empty, truncated or otherwise damaged file
+    is an error naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise LpsError(f"{path}: no such checkpoint file")
+    if path.stat().st_size == 0:
+        raise LpsError(f"{path}: the checkpoint file is empty (0 bytes)")
+    try:
+        return load_file(str(path))
+    except (SafetensorError, OSError, ValueError, RuntimeError) as e:
+        reason = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise LpsError(f"{path}: damaged checkpoint file ({reason})") from None
+
+
+def read_json(path: Path) -> Any:
+    """A JSON file of a run; a missing or damaged one is an error naming it."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise LpsError(f"{path}: no such file") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise LpsError(f"{path}: damaged JSON file ({str(e).splitlines()[0]})") from None
+
+
 def save_state(path_stem: Path, state: Any) -> None:
     """A nested state (optimizer state_dict, RNG states) as ``<stem>.safetensors`` + ``<stem>.json``."""
     tensors: dict[str, torch.Tensor] = {}
     skel = _flatten_state("s", state, tensors)
-    save_file(tensors, str(path_stem) + ".safetensors")
+    write_safetensors(Path(str(path_stem) + ".safetensors"), tensors)
     Path(str(path_stem) + ".json").write_text(json.dumps(skel))
 
 
 def load_state(path_stem: Path) -> Any:
-    tensors = load_file(str(path_stem) + ".safetensors")
-    skel = json.loads(Path(str(path_stem) + ".json").read_text())
-    return _unflatten_state(skel, tensors)
+    tensors = read_safetensors(Path(str(path_stem) + ".safetensors"))
+    skel = read_json(Path(str(path_stem) + ".json"))
+    try:
+        return _unflatten_state(skel, tensors)
+    except (KeyError, TypeError, AttributeError) as e:
+        raise LpsError(f"{path_stem}.json: damaged state file (no tensor {e})") from None
 
 
 def rng_state() -> dict[str, Any]:
@@ -145,45 +193,178 @@ def module_state(modules: dict[str, torch.nn.Module]) -> dict[str, torch.Tensor]
 
 
 def save_weights(path: Path, modules: dict[str, torch.nn.Module], metadata: dict[str, str] | None = None) -> None:
-    save_file(module_state(modules), str(path), metadata=metadata)
+    write_safetensors(path, module_state(modules), metadata=metadata)
+
+
+def read_weights(path: Path) -> dict[str, torch.Tensor]:
+    """The tensors of ``model.safetensors``, verified: a damaged file or a NaN / inf value (a
+    diverged or overwritten model) is an error naming the file and the tensor."""
+    flat = read_safetensors(path)
+    for k, v in flat.items():
+        if v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            bad = int((~torch.isfinite(v)).sum())
+            raise LpsError(f"{path}: {bad} non-finite value(s) in {k}: the weights are damaged or training diverged")
+    return flat
 
 
 def load_weights(path: Path, modules: dict[str, torch.nn.Module], strict: bool = True) -> list[str]:
     """Load ``model.safetensors`` into ``modules`` (by name prefix). Returns the checkpoint's
     module names that were not asked for (e.g. the flow encoder when finetuning)."""
-    if not Path(path).is_file():
-        raise LpsError(f"{path}: no such checkpoint file")
-    flat = load_file(str(path))
+    return _load_groups(path, read_weights(path), modules, strict)
+
+
+def _load_groups(path: Path, flat: dict[str, torch.Tensor], modules: dict[str, torch.nn.Module], strict: bool = True) -> list[str]:
     groups: dict[str, dict[str, torch.Tensor]] = {}
     for k, v in flat.items():
-        name, rest = k.split(".", 1)
+        name, rest = k.split(".", 1) if "." in k else (k, "")
         groups.setdefault(name, {})[rest] = v
     for name, m in modules.items():
         if name not in groups:
             raise LpsError(f"{path}: checkpoint has no module {name!r} (it has {sorted(groups)})")
-        m.load_state_dict(groups[name], strict=strict)
+        try:
+            m.load_state_dict(groups[name], strict=strict)
+        except RuntimeError as e:
+            first = str(e).splitlines()[0]
+            detail = next((ln.strip() for ln in str(e).splitlines()[1:] if ln.strip()), "")
+            raise LpsError(f"{path}: module {name!r} does not fit this model ({first} {detail})".rstrip()) from None
     return sorted(set(groups) - set(modules))
+
+
+_REPLACE_CHANGED = {"on": False}
+
+
+@contextlib.contextmanager
+def replace_changed_runs() -> Iterator[None]:
+    """Inside this block (``lps train --force``) a run directory made with other settings is
+    moved aside to ``<dir>.replaced-<time>`` and its stage starts again, instead of an error."""
+    old = _REPLACE_CHANGED["on"]
+    _REPLACE_CHANGED["on"] = True
+    try:
+        yield
+    finally:
+        _REPLACE_CHANGED["on"] = old
+
+
+def _warn(message: str) -> None:
+    print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
+def _describe(diffs: list[tuple[str, Any, Any]], limit: int = 6) -> str:
+    def show(v: Any) -> str:
+        return "(unset)" if v is None else json.dumps(v) if not isinstance(v, str) else v
+
+    parts = [f"{k} {show(a)} -> {show(b)}" for k, a, b in diffs[:limit]]
+    if len(diffs) > limit:
+        parts.append(f"and {len(diffs) - limit} more")
+    return ", ".join(parts)
+
+
+# the run locks this process holds, by run directory: a stage re-run in the same process (after
+# an error) takes its own lock over
+_HELD_LOCKS: dict[str, int] = {}
 
 
 # ---------------------------------------------------------------------------- run directory
 class Run:
-    """A stage's run directory: config, metrics, checkpoints, resume."""
+    """A stage's run directory: config, metrics, checkpoints, resume.
 
-    def __init__(self, root: str | Path, is_main: bool = True):
+    ``config`` (the resolved config) and ``stage`` make the run check what it was made with:
+    when ``config.json`` exists its settings of ``stage`` (:func:`lpstrain.config.stage_keys`;
+    every key without a stage) must equal ``config``'s, for a finished run that is reused as for
+    one that resumes. A difference is an error naming the keys (old -> new), or, inside
+    :func:`replace_changed_runs`, the old directory is moved aside and the run starts again."""
+
+    def __init__(self, root: str | Path, is_main: bool = True, *, config: dict[str, Any] | None = None,
+                 stage: str | None = None):
         self.root = Path(root)
         self.is_main = is_main  # under DDP only rank 0 writes
         self.ckpt_dir = self.root / "checkpoints"
+        self.stage = stage
         self._t0 = time.time()
+        self._lock_fd: int | None = None
+        self._lock_key = ""
+        if config is not None:
+            self.check_config(config)
 
     @property
     def done(self) -> bool:
         return (self.root / "done").is_file()
 
+    # ------------------------------------------------------------------ config
+    def check_config(self, config: dict[str, Any]) -> None:
+        """Compare ``config`` with the run's ``config.json`` (when there is one): see the class."""
+        path = self.root / "config.json"
+        if not path.is_file():
+            return
+        old = read_json(path)
+        if not isinstance(old, dict):
+            raise LpsError(f"{path}: damaged JSON file (not a mapping)")
+        diffs = config_differences(old, config, self.stage)
+        if not diffs:
+            return
+        what = f"{'the ' + self.stage + ' stage' if self.stage else 'this run'} in {self.root} was made with other settings: {_describe(diffs)}"
+        if not _REPLACE_CHANGED["on"]:
+            raise LpsError(f"{what}; use another name=, or --force to move that run aside and train again")
+        if self.is_main:
+            self._lock()  # never move a run another process is training
+            aside = self._aside_name()
+            os.replace(self.root, aside)
+            self._unlock()
+            _warn(f"{what}; moved it to {aside} and starting again (--force)")
+
+    def _aside_name(self) -> Path:
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        aside = self.root.with_name(f"{self.root.name}.replaced-{stamp}")
+        n = 1
+        while aside.exists():
+            aside = self.root.with_name(f"{self.root.name}.replaced-{stamp}-{n}")
+            n += 1
+        return aside
+
+    # ------------------------------------------------------------------ lock
+    def _lock(self) -> None:
+        """Take the run's lock (``lock``, flock'ed, holding our pid); refuse if another live
+        process holds it. A lock left by a dead process is free (the kernel dropped it)."""
+        if self._lock_fd is not None:
+            return
+        key = self._lock_key = str(self.root.resolve())
+        if key in _HELD_LOCKS:
+            self._lock_fd = _HELD_LOCKS[key]
+            return
+        path = self.root / "lock"
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise LpsError(f"{self.root}: the run is in use by process {holder} (lock {path}); "
+                           "wait for it to finish or stop it") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._lock_fd = _HELD_LOCKS[key] = fd
+
+    def _unlock(self) -> None:
+        if self._lock_fd is None:
+            return
+        _HELD_LOCKS.pop(self._lock_key, None)
+        fcntl.flock(self._lock_fd, fcntl.LOCK_UN)
+        os.close(self._lock_fd)
+        self._lock_fd = None
+
     def start(self, config: dict[str, Any]) -> None:
-        """Create the directory and write ``config.json`` (before step 0)."""
+        """Create the directory, take its lock, and write ``config.json`` before step 0; a run
+        that has one keeps it (it is compared with ``config``, never rewritten)."""
         if not self.is_main:
             return
         self.root.mkdir(parents=True, exist_ok=True)
+        self._lock()
+        if (self.root / "config.json").is_file():
+            self.check_config(config)
+            if (self.root / "config.json").is_file():
+                return
+            self.root.mkdir(parents=True, exist_ok=True)  # moved aside (--force): a fresh run
+            self._lock()
         tmp = self.root / "config.json.tmp"
         tmp.write_text(json.dumps(config, indent=2))
         tmp.replace(self.root / "config.json")
@@ -203,6 +384,12 @@ class Run:
             if (target / "model.safetensors").is_file():
                 return target
         return None
+
+    def checkpoints(self) -> list[Path]:
+        """Complete checkpoint directories, ``last``'s first, then the others newest first."""
+        found = sorted((p for p in self.ckpt_dir.glob("[0-9]" * 8) if p.is_dir()), reverse=True) if self.ckpt_dir.is_dir() else []
+        last = self.last_checkpoint()
+        return list(dict.fromkeys([*([last] if last else []), *(p.resolve() for p in found)]))
 
     def save(
         self,
@@ -250,29 +437,66 @@ class Run:
         ckpt: Path | None = None,
     ) -> tuple[int, dict[str, Any] | None]:
         """Load the last checkpoint (weights, optimizers, RNG). Returns (step, extra_state);
-        (0, None) when there is none."""
-        ckpt = ckpt or self.last_checkpoint()
-        if ckpt is None:
+        (0, None) when there is none. Every file is read and verified before anything is
+        loaded; a damaged checkpoint is passed over, with a warning, for the newest one before
+        it that is whole. ``ckpt`` names the one checkpoint to load (no fallback)."""
+        candidates = [Path(ckpt)] if ckpt is not None else self.checkpoints()
+        if not candidates:
             return 0, None
-        load_weights(ckpt / "model.safetensors", modules)
-        ts = ckpt / "training_state"
-        for name, opt in (optimizers or {}).items():
-            opt.load_state_dict(load_state(ts / f"optimizer_{name}"))
-        set_rng_state(load_state(ts / "rng"))
-        extra = load_state(ts / "extra") if (ts / "extra.json").is_file() else None
-        step = json.loads((ts / "state.json").read_text())["step"]
-        return int(step), extra
+        errors = []
+        for c in candidates:
+            try:
+                state = _read_training_state(c, list(optimizers or {}))
+            except LpsError as e:
+                if ckpt is not None:
+                    raise
+                errors.append(str(e))
+                _warn(f"cannot resume from checkpoint {c.name}: {e}")
+                continue
+            if errors:
+                _warn(f"resuming {self.root} from checkpoint {c.name}, the newest one that loads")
+            _load_groups(c / "model.safetensors", state["weights"], modules)
+            for name, opt in (optimizers or {}).items():
+                try:
+                    opt.load_state_dict(state["optimizers"][name])
+                except (ValueError, KeyError, RuntimeError) as e:
+                    raise LpsError(f"{c / 'training_state'}: optimizer {name!r} does not fit this model ({e})") from None
+            try:
+                set_rng_state(state["rng"])
+            except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as e:
+                raise LpsError(f"{c / 'training_state' / 'rng.json'}: damaged RNG state ({e})") from None
+            return state["step"], state["extra"]
+        raise LpsError(f"{self.root}: no checkpoint can be resumed ({len(errors)} damaged; newest: {errors[0]}); "
+                       "move the run directory away to train again")
 
     def finish(self) -> None:
         if self.is_main:
-            (self.root / "done").write_text(json.dumps({"finished": time.strftime("%Y-%m-%dT%H:%M:%S")}))
+            tmp = self.root / "done.tmp"
+            tmp.write_text(json.dumps({"finished": time.strftime("%Y-%m-%dT%H:%M:%S")}))
+            tmp.replace(self.root / "done")
+            self._unlock()
+
+
+def _read_training_state(ckpt: Path, optimizers: list[str]) -> dict[str, Any]:
+    """Everything a resume loads from checkpoint ``ckpt``, read and verified."""
+    ts = ckpt / "training_state"
+    state = read_json(ts / "state.json")
+    if not isinstance(state, dict) or not isinstance(state.get("step"), int):
+        raise LpsError(f"{ts / 'state.json'}: damaged state file (no step)")
+    return {
+        "weights": read_weights(ckpt / "model.safetensors"),
+        "optimizers": {name: load_state(ts / f"optimizer_{name}") for name in optimizers},
+        "rng": load_state(ts / "rng"),
+        "extra": load_state(ts / "extra") if (ts / "extra.json").is_file() else None,
+        "step": int(state["step"]),
+    }
 
 
 def read_checkpoint_json(ckpt: Path, name: str) -> dict[str, Any]:
     p = Path(ckpt) / name
     if not p.is_file():
         raise LpsError(f"{ckpt}: checkpoint has no {name}")
-    return json.loads(p.read_text())
+    return read_json(p)
 
 
 def find_checkpoint(path: str | Path) -> Path:

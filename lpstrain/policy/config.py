@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from lpstrain.ranges import fraction, non_negative, positive, positive_items
+
 
 @dataclass
 class PolicyConfig:
@@ -64,6 +66,15 @@ class PolicyConfig:
     """Steps between checkpoints (a last one is always written)."""
     amp: bool = True
     """bfloat16 autocast on CUDA (ignored on the CPU)."""
+
+    def __post_init__(self) -> None:
+        positive(self, "obs_horizon", "pred_horizon", "action_horizon", "image_size", "num_keypoints",
+                 "image_feature_dim", "kernel_size", "n_groups", "step_embed_dim", "train_timesteps",
+                 "inference_steps", "steps", "batch_size", "lr", "log_every", "ckpt_every")
+        non_negative(self, "warmup_steps", "grad_clip", "weight_decay")
+        fraction(self, "crop", zero=False)
+        fraction(self, "ema_decay")
+        positive_items(self, "encoder_channels", "down_dims")
 
 
 PRESETS: dict[str, dict] = {

@@ -144,7 +144,7 @@ def build_policy(cfg) -> tuple[DiffusionPolicy, list[int]]:
 def run_policy(cfg) -> Path:
     """Train (or resume) the diffusion policy of ``cfg``; returns the run directory."""
     pc = cfg.policy
-    run = Run(cfg.run_dir("policy"))
+    run = Run(cfg.run_dir("policy"), config=cfg.to_dict(), stage="policy")
     if run.done:
         tqdm.write(f"policy: {run.root} is done; reusing it")
         return run.root

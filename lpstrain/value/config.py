@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from lpstrain.ranges import fraction, non_negative, non_negative_items, positive
+
 
 @dataclass
 class ValueConfig:
@@ -39,6 +41,12 @@ class ValueConfig:
     log_every: int = 50
     ckpt_every: int = 1000
 
+    def __post_init__(self) -> None:
+        positive(self, "horizon", "units", "steps", "batch_size", "lr", "log_every", "ckpt_every")
+        non_negative(self, "layers", "penalty_scale")
+        fraction(self, "gamma", "lam")
+        fraction(self, "target_tau", zero=False)
+
 
 @dataclass
 class EvalConfig:
@@ -68,6 +76,12 @@ class EvalConfig:
     workers: int = 1
     """Processes that run (method, seed) jobs side by side, each with its own simulator and
     ``cpu_count // workers`` torch threads. Results do not depend on it."""
+
+    def __post_init__(self) -> None:
+        positive(self, "episodes", "num_plans", "execute_steps", "max_steps", "workers")
+        non_negative(self, "videos")
+        non_negative_items(self, "seeds")
+        fraction(self, "score_discount", zero=False)
 
 
 PRESETS: dict[str, dict] = {

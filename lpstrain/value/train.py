@@ -75,7 +75,7 @@ def run_value(cfg) -> Path:
     from lpstrain.world_model.model import load_world_model
 
     vc = cfg.value
-    run = Run(cfg.run_dir(value_run_name(vc.mode)))
+    run = Run(cfg.run_dir(value_run_name(vc.mode)), config=cfg.to_dict(), stage="value")
     if run.done:
         return run.root
     device = resolve_device(cfg.device)

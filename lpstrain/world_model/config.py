@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from lpstrain.ranges import fraction, non_negative, path_text, positive
+
 
 @dataclass
 class WorldModelConfig:
@@ -42,6 +44,12 @@ class WorldModelConfig:
     """``|A|``, the width of the action input. 0: the target dataset's action dimension (the
     flow encoder then produces as many numbers as the target robot has action dimensions)."""
 
+    def __post_init__(self) -> None:
+        positive(self, "image_size", "deter", "hidden", "stoch", "classes", "cnn_depth", "mlp_units", "flow_depth",
+                 "reward_bins")
+        non_negative(self, "mlp_layers", "free_bits", "kl_dyn", "kl_rep", "action_dim")
+        fraction(self, "unimix", one=False)
+
 
 @dataclass
 class TrainLoopConfig:
@@ -69,6 +77,10 @@ class TrainLoopConfig:
     """bfloat16 autocast on CUDA, and on CPUs with native bfloat16 (AVX512-BF16 / AMX: about
     1.6-1.9x faster train steps there); float32 elsewhere. Losses and weights stay float32."""
 
+    def __post_init__(self) -> None:
+        positive(self, "steps", "batch_size", "seq_len", "lr", "eps", "grad_clip", "log_every", "ckpt_every")
+        non_negative(self, "keep_checkpoints")
+
 
 @dataclass
 class PretrainConfig(TrainLoopConfig):
@@ -90,6 +102,10 @@ class FinetuneConfig(TrainLoopConfig):
     action_norm: Literal["minmax", "quantile", "meanstd"] = "minmax"
     """How robot actions are normalized into the action slots (the target dataset's stats; also
     each dataset's own stats for ``pretrain.action_source=eef``)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        path_text(self, "pretrained_run")
 
 
 PRESETS: dict[str, dict] = {

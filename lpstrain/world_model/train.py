@@ -212,7 +212,7 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
     device = resolve_device(cfg.device)
     dist = init_distributed(device)
     device = local_device(device, dist)
-    run = Run(cfg.run_dir(stage), is_main=dist.is_main)
+    run = Run(cfg.run_dir(stage), is_main=dist.is_main, config=cfg.to_dict(), stage=stage)
     if run.done:
         cleanup(dist)
         return run.root
