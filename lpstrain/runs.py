@@ -345,12 +345,12 @@ class Run:
         self._lock_fd = _HELD_LOCKS[key] = fd
 
     def _unlock(self) -> None:
-        if self._lock_fd is None:
-            return
-        _HELD_LOCKS.pop(self._lock_key, None)
-        fcntl.flock(self._lock_fd, fcntl.LOCK_UN)
-        os.close(self._lock_fd)
-        self._lock_fd = None
+        fd, self._lock_fd = self._lock_fd, None
+        if fd is None or _HELD_LOCKS.get(self._lock_key) != fd:
+            return  # not held, or already released by another Run of this process
+        del _HELD_LOCKS[self._lock_key]
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
 
     def start(self, config: dict[str, Any]) -> None:
         """Create the directory, take its lock, and write ``config.json`` before step 0; a run

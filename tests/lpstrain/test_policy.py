@@ -208,8 +208,10 @@ def test_train_stage_checkpoints_and_resume_reproduces_next_step_loss(store, tmp
     obs = {"image_agentview": np.zeros((2, 20, 20, 3), np.uint8), "image_wrist": np.zeros((2, 20, 20, 3), np.uint8),
            "proprio": np.zeros((2, 2), np.float32)}
     assert policy.sample(obs, num_samples=4).shape == (4, 16, 3)
-    # a done stage is reused, not retrained
-    assert run_policy(tiny_cfg(store, tmp_path, "name=straight", "policy.steps=8")) == straight
+    # a done stage is reused, not retrained; with other settings it is an error naming them
+    assert run_policy(tiny_cfg(store, tmp_path, "name=straight", "policy.steps=4")) == straight
+    with pytest.raises(LpsError, match="policy.steps 4 -> 8"):
+        run_policy(tiny_cfg(store, tmp_path, "name=straight", "policy.steps=8"))
     assert len((straight / "metrics.jsonl").read_text().splitlines()) == 4
 
 

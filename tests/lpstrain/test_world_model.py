@@ -4,6 +4,7 @@ open-loop prediction report (tiny preset, 24-32 px fixture store)."""
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 import torch
@@ -128,13 +129,14 @@ def test_pretrain_finetune_transfer(store, tmp_path):
     pre_w = load_file(str(pre / "checkpoints" / "last" / "model.safetensors"))
     assert any(k.startswith("flow_encoder.") for k in pre_w)
 
-    # finetune with 0 steps: its checkpoint holds exactly what was loaded from pretraining
-    ft = run_finetune(load_config(manifest, ["finetune.steps=0"]))
+    # finetune for 1 step: every weight is the pretrained one moved by one Adam step (at most lr)
+    ft_cfg = load_config(manifest, ["finetune.steps=1"])
+    ft = run_finetune(ft_cfg)
     ft_w = load_file(str(ft / "checkpoints" / "last" / "model.safetensors"))
     assert not any(k.startswith("flow_encoder.") for k in ft_w)
     assert set(ft_w) == {k for k in pre_w if not k.startswith("flow_encoder.")}
     for k in ft_w:
-        torch.testing.assert_close(ft_w[k], pre_w[k], rtol=0, atol=0)
+        torch.testing.assert_close(ft_w[k], pre_w[k], rtol=0, atol=ft_cfg.finetune.lr * 1.001)
     wm, info = load_world_model(ft)
     assert wm.flow_encoder is None and wm.action_dim == 7
     assert info["meta"]["action_source"] == "robot" and info["normalizer"] is not None
@@ -171,10 +173,15 @@ def test_resume_matches_uninterrupted_run(store, tmp_path):
     manifest = write_manifest(tmp_path, store, "resume")
     common = ["finetune.from_pretrained=false", "finetune.log_every=1", "finetune.ckpt_every=3"]
     full = run_finetune(load_config(manifest, common + ["finetune.steps=5", "name=full"]))
-    # the interrupted run: killed after its step-3 checkpoint, then started again
-    part = run_finetune(load_config(manifest, common + ["finetune.steps=3", "name=part"]))
+    # the interrupted run: killed after its step-3 checkpoint (copied from the full one), then started again
+    part = full.parents[1] / "part" / "finetune"
+    shutil.copytree(full, part, symlinks=True)
+    shutil.rmtree(part / "checkpoints" / "00000005")
+    (part / "checkpoints" / "last").unlink()
+    (part / "checkpoints" / "last").symlink_to("00000003")
     (part / "done").unlink()
-    part = run_finetune(load_config(manifest, common + ["finetune.steps=5", "name=part"]))
+    (part / "metrics.jsonl").write_text("".join(x + "\n" for x in (full / "metrics.jsonl").read_text().splitlines()[:3]))
+    assert run_finetune(load_config(manifest, common + ["finetune.steps=5", "name=part"])) == part
     a = [json.loads(x) for x in (full / "metrics.jsonl").read_text().splitlines()]
     b = [json.loads(x) for x in (part / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in b] == [1, 2, 3, 4, 5]
