@@ -23,6 +23,9 @@ class FieldError(LpsError):
         self.message = message
         super().__init__(f"{field}: {message}")
 
+    def __reduce__(self):  # picklable (errors cross process boundaries in evaluation workers)
+        return (type(self), (self.field, self.message))
+
 
 def _number(obj: Any, name: str) -> float | int | None:
     v = getattr(obj, name)

@@ -357,6 +357,8 @@ class Run:
         that has one keeps it (it is compared with ``config``, never rewritten)."""
         if not self.is_main:
             return
+        if self.root.exists() and not self.root.is_dir():
+            raise LpsError(f"{self.root}: the run directory is a file")
         self.root.mkdir(parents=True, exist_ok=True)
         self._lock()
         if (self.root / "config.json").is_file():

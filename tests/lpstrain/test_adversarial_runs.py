@@ -491,3 +491,29 @@ def test_done_is_written_whole(tmp_path):
     run.finish()
     assert "finished" in json.loads((tmp_path / "r" / "done").read_text())
     assert not (tmp_path / "r" / "done.tmp").exists()
+
+
+def test_resume_with_a_dangling_last_link_uses_the_newest_checkpoint(store, tmp_path, trained, capfd):
+    d = copy_run(trained, tmp_path / "runs", "base", done=False)
+    (d / "metrics.jsonl").write_text("".join(x + "\n" for x in (trained / "metrics.jsonl").read_text().splitlines()[:2]))
+    shutil.rmtree(d / "checkpoints" / "00000004")  # `last` now points nowhere
+    (d / "checkpoints" / "00000003").mkdir()  # an emptied checkpoint directory is passed over, with a warning
+    assert run_policy(tiny(store, tmp_path / "runs", "name=base")) == d
+    assert "cannot resume from checkpoint 00000003" in capfd.readouterr().err
+    assert [json.loads(x)["step"] for x in (d / "metrics.jsonl").read_text().splitlines()] == [1, 2, 3, 4]
+
+
+def test_a_run_directory_that_is_a_file_is_a_one_line_error(store, tmp_path):
+    (tmp_path / "runs" / "f").mkdir(parents=True)
+    (tmp_path / "runs" / "f" / "policy").write_text("not a directory")
+    line = one_line_error(invoke("train", "stage=policy", *args(store, tmp_path / "runs", "name=f")))
+    assert "policy: the run directory is a file" in line
+
+
+def test_field_errors_survive_a_process_boundary():
+    import pickle
+
+    from lpstrain.ranges import FieldError
+
+    e = pickle.loads(pickle.dumps(FieldError("steps", "must be > 0, got 0")))
+    assert (e.field, str(e)) == ("steps", "steps: must be > 0, got 0")
