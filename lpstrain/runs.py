@@ -213,7 +213,8 @@ def load_weights(path: Path, modules: dict[str, torch.nn.Module], strict: bool =
     return _load_groups(path, read_weights(path), modules, strict)
 
 
-def _load_groups(path: Path, flat: dict[str, torch.Tensor], modules: dict[str, torch.nn.Module], strict: bool = True) -> list[str]:
+def _load_groups(path: Path, flat: dict[str, torch.Tensor], modules: dict[str, torch.nn.Module],
+                 strict: bool = True) -> list[str]:
     groups: dict[str, dict[str, torch.Tensor]] = {}
     for k, v in flat.items():
         name, rest = k.split(".", 1) if "." in k else (k, "")
@@ -302,7 +303,8 @@ class Run:
         diffs = config_differences(old, config, self.stage)
         if not diffs:
             return
-        what = f"{'the ' + self.stage + ' stage' if self.stage else 'this run'} in {self.root} was made with other settings: {_describe(diffs)}"
+        run = f"the {self.stage} stage" if self.stage else "this run"
+        what = f"{run} in {self.root} was made with other settings: {_describe(diffs)}"
         if not _REPLACE_CHANGED["on"]:
             raise LpsError(f"{what}; use another name=, or --force to move that run aside and train again")
         if self.is_main:
@@ -388,8 +390,9 @@ class Run:
         return None
 
     def checkpoints(self) -> list[Path]:
-        """Complete checkpoint directories, ``last``'s first, then the others newest first."""
-        found = sorted((p for p in self.ckpt_dir.glob("[0-9]" * 8) if p.is_dir()), reverse=True) if self.ckpt_dir.is_dir() else []
+        """Checkpoint directories (``<step>``, whole once renamed into place), ``last``'s first,
+        then the others newest first."""
+        found = sorted((p for p in self.ckpt_dir.glob("[0-9]" * 8) if p.is_dir()), reverse=True)
         last = self.last_checkpoint()
         return list(dict.fromkeys([*([last] if last else []), *(p.resolve() for p in found)]))
 
