@@ -68,7 +68,7 @@ class PolicyConfig:
     """bfloat16 autocast on CUDA (ignored on the CPU)."""
 
     def __post_init__(self) -> None:
-        positive(self, "obs_horizon", "pred_horizon", "action_horizon", "image_size", "num_keypoints",
+        positive(self, "obs_horizon", "pred_horizon", "action_horizon", "image_size", "encoder_blocks", "num_keypoints",
                  "image_feature_dim", "kernel_size", "n_groups", "step_embed_dim", "train_timesteps",
                  "inference_steps", "steps", "batch_size", "lr", "log_every", "ckpt_every")
         non_negative(self, "warmup_steps", "grad_clip", "weight_decay")

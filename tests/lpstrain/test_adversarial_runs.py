@@ -106,7 +106,7 @@ def invoke(*argv):
     ("policy.crop=0", "policy.crop"), ("policy.crop=1.5", "policy.crop"), ("policy.ema_decay=2", "policy.ema_decay"),
     ("policy.down_dims=[]", "policy.down_dims"), ("policy.encoder_channels=[8,0]", "policy.encoder_channels[1]"),
     ("policy.pred_horizon=0", "policy.pred_horizon"), ("policy.inference_steps=0", "policy.inference_steps"),
-    ("policy.warmup_steps=-1", "policy.warmup_steps"),
+    ("policy.warmup_steps=-1", "policy.warmup_steps"), ("policy.encoder_blocks=0", "policy.encoder_blocks"),
     ("value.gamma=1.5", "value.gamma"), ("value.lam=-0.1", "value.lam"), ("value.target_tau=0", "value.target_tau"),
     ("value.horizon=0", "value.horizon"),
     ("world_model.deter=0", "world_model.deter"), ("world_model.unimix=1", "world_model.unimix"),
