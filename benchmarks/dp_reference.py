@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import tarfile
 import tempfile
-from io import BytesIO
 from pathlib import Path
 
 import numpy as np
@@ -36,10 +34,14 @@ def reference_dir(path: str | Path) -> Path:
     if (p / "diffusion_policy" / "policy").is_dir():
         return p
     out = Path(tempfile.mkdtemp(prefix="diffusion-policy-ref-"))
-    tar = subprocess.run(["git", f"--git-dir={p}", "archive", "HEAD", "diffusion_policy"],
-                         check=True, capture_output=True).stdout
-    with tarfile.open(fileobj=BytesIO(tar)) as tf:
-        tf.extractall(out, filter="data")
+    git = ["git", f"--git-dir={p}"]
+    names = subprocess.run([*git, "ls-tree", "-r", "--name-only", "HEAD", "diffusion_policy"],
+                           check=True, capture_output=True, text=True).stdout.split()
+    for name in names:  # the Python sources only (a snapshot may lack its large data files)
+        if name.endswith(".py"):
+            dest = out / name
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            dest.write_bytes(subprocess.run([*git, "show", f"HEAD:{name}"], check=True, capture_output=True).stdout)
     return out
 
 
