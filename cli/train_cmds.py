@@ -26,7 +26,7 @@ def split_args(args: list[str]) -> tuple[str | None, list[str]]:
 def train(
     args: list[str] = typer.Argument(
         None,
-        help="stage=pretrain|policy|finetune|value|all, manifest=PATH, then key=value overrides of "
+        help="stage=pretrain|policy|select|finetune|value|all, manifest=PATH, then key=value overrides of "
         "the manifest (e.g. finetune.steps=2000 preset=tiny device=cuda).",
     ),
 ) -> None:
@@ -44,7 +44,7 @@ def train(
         else:
             kv.append(a)
     if stage is None:
-        raise LpsError("lps train needs stage=pretrain|policy|finetune|value|all")
+        raise LpsError("lps train needs stage=pretrain|policy|select|finetune|value|all")
     cfg = load_config(manifest, kv)
     for run_dir in run_stage(stage, cfg):
         typer.echo(f"{run_dir}")

@@ -85,6 +85,78 @@ class GridVariant:
     """Methods evaluated for this variant."""
     names: dict[str, str] = field(default_factory=dict)
     """Row names per method (e.g. ``{lps: "LPS-sim*"}``); default: the method's own label."""
+    train_seeds: list[int] | None = None
+    """Training seeds of this variant (default: the manifest's ``train_seeds``)."""
+    compute_matched: bool = False
+    """For a from-scratch world model (``finetune.from_pretrained=false``): train it for
+    ``pretrain.steps + finetune.steps`` steps, as many as a pretrained one gets in both stages
+    (LPS* compute-matched against LPS-sim*)."""
+
+
+@dataclass
+class CollectRecipe:
+    """Scripted robosuite demos collected into the store (``lps collect robosuite``)."""
+
+    task: str
+    """robosuite task (``Lift``, ``PickPlaceCan``)."""
+    robot: str
+    """Robot (``Panda``, ``IIWA``, ``UR5e``, ``Kinova3``)."""
+    episodes: int
+    """Successful episodes to store."""
+    dataset: str | None = None
+    """Dataset name (default ``<task>_<robot>``)."""
+    cameras: list[str] = field(default_factory=lambda: ["agentview", "robot0_eye_in_hand"])
+    """Cameras rendered and stored."""
+    image_size: int = 84
+    """Side of the stored images."""
+    seed: int = 0
+    """Collection base seed (episode ``i`` resets with ``episode_seed(seed, i)``; in ``[0, 1_000_000)``)."""
+    horizon: int | None = None
+    """Collection horizon (default: the task's ``lpsdata.sim.DEFAULT_HORIZON``)."""
+
+
+@dataclass
+class IngestRecipe:
+    """A robomimic-layout HDF5 or robosuite demo.hdf5 file ingested into the store
+    (``lps ingest robosuite``)."""
+
+    path: str
+    """The HDF5 file."""
+    dataset: str | None = None
+    """Dataset name (default ``<task>_<robot>`` of the file)."""
+    cameras: list[str] | None = None
+    """Cameras (default: the file's, or agentview + robot0_eye_in_hand for demo.hdf5)."""
+    image_size: int | None = None
+    """Side of the stored images (default: the file's, or 84)."""
+
+
+@dataclass
+class FlowRecipe:
+    """Optical flow computed into the store (``lps flow compute``)."""
+
+    camera: str
+    """Camera whose flow is computed."""
+    method: str = "dis-medium"
+    """Flow method (``lps flow compute --help`` lists them)."""
+    datasets: list[str] = field(default_factory=list)
+    """Datasets (empty: every dataset of the store)."""
+    workers: int = 1
+    """Worker processes."""
+
+
+@dataclass
+class StoreRecipe:
+    """How the experiment's ``store`` is built from nothing; ``lps experiment`` builds what is
+    missing (each step resumes) before it trains."""
+
+    collect: list[CollectRecipe] = field(default_factory=list)
+    """Scripted demos to collect, in order."""
+    ingest: list[IngestRecipe] = field(default_factory=list)
+    """Files to ingest, in order."""
+    flow: list[FlowRecipe] = field(default_factory=list)
+    """Flow to compute, after collection and ingest."""
+    stats: bool = True
+    """Compute normalization statistics of every dataset whose statistics are missing or stale."""
 
 
 @dataclass
@@ -115,6 +187,12 @@ class ExperimentConfig:
     (e.g. ``{pretrain: runs/lift_sim/pretrain}``)."""
     grid: list[GridVariant] = field(default_factory=list)
     """Variants run by ``lps experiment`` (ignored by ``lps train`` / ``lps eval``)."""
+    train_seeds: list[int] = field(default_factory=list)
+    """Training seeds of every grid variant (``lps experiment``): each trains its own policy,
+    finetuned world model and value under ``<stage dir>/seed<k>/``; pretraining is shared (one
+    per variant, with ``seed``). Empty: one training run with ``seed``, in the stage dirs themselves."""
+    store_recipe: StoreRecipe | None = None
+    """How ``lps experiment`` builds ``store`` when datasets are missing (collect, ingest, flow, stats)."""
 
     def run_dir(self, stage: str) -> Path:
         if stage in self.stage_dirs:

@@ -7,8 +7,20 @@ Methods:
 * ``vanilla`` / ``bootstrap``: steering with the value ablations of those modes.
 
 The simulator is the same env factory that collected the target data
-(:func:`lpsdata.sim.make_env_from_dataset`); evaluation seeds are a stream separate from the
-collection seeds, so no evaluation episode starts where a demonstration did. Writes to
+(:func:`lpsdata.sim.make_env_from_dataset`), run for the task's standard evaluation horizon
+(:data:`lpsdata.sim.EVAL_HORIZON`) unless ``eval.max_steps`` says otherwise.
+
+Episode seeds come in disjoint streams (DESIGN.md, "Evaluation protocol"). Episode ``i`` of a
+run with base seed ``b`` resets with :func:`lpsdata.sim.episode_seed` ``(b, i)``:
+
+* collection (``lps collect robosuite --seed``): ``b`` in ``[0, 1_000_000)``;
+* retired (the evaluations before the protocol, on which design choices were made): ``b`` in
+  ``[1_000_000, 2_000_000)``;
+* ``dev`` (every choice: checkpoints, budgets, cameras, planner settings): ``b = 2_000_000 + s``;
+* ``test`` (frozen; only reported tables): ``b = 3_000_000 + s``,
+
+for evaluation seed ``s`` in ``[0, 1_000_000)``. ``tests/lpstrain/test_protocol.py`` checks that
+the reset seeds of the streams never coincide. Every result file names its split. Writes to
 ``runs/<experiment>/eval/``: ``results.json``, ``results.md`` (the paper's table layout),
 ``success.png`` (bars with error bars), ``videos/<method>_seed<S>/episode_<I>_<outcome>.mp4`` and
 ``per_seed/<method>_seed<S>.json`` (each job's result with what it depends on, reused by later runs).
@@ -27,9 +39,49 @@ import torch
 
 from lpsdata.errors import LpsError
 
-EVAL_SEED_BASE = 1_000_000  # evaluation env seeds never coincide with collection seeds
+SPLIT_SEED_BASE = {"dev": 2_000_000, "test": 3_000_000}
+"""Base seed of evaluation seed 0 of each split (the module docstring gives every stream)."""
+SEEDS_PER_STREAM = 1_000_000
 METHODS = ("bc", "lps", "vanilla", "bootstrap")
 STEERING_SETTINGS = {"num_plans", "execute_steps", "weighting", "score_discount", "filter"}  # BC ignores them
+
+
+def split_base_seed(split: str, seed: int) -> int:
+    """Base seed of evaluation seed ``seed`` of ``split``: its episodes reset with
+    ``episode_seed(base, i)``."""
+    if split not in SPLIT_SEED_BASE:
+        raise LpsError(f"eval.split: unknown split {split!r} (valid: {', '.join(SPLIT_SEED_BASE)})")
+    if not 0 <= int(seed) < SEEDS_PER_STREAM:
+        raise LpsError(f"eval.seeds: {seed} is outside [0, {SEEDS_PER_STREAM}) (the seeds of one split's stream)")
+    return SPLIT_SEED_BASE[split] + int(seed)
+
+
+def eval_horizon(cfg) -> int:
+    """``eval.max_steps``, or the target task's standard horizon (:data:`lpsdata.sim.EVAL_HORIZON`)."""
+    from lpsdata.sim import EVAL_HORIZON
+    from lpstrain.data import target_spec
+
+    if cfg.eval.max_steps is not None:
+        if cfg.eval.max_steps < 1:
+            raise LpsError(f"eval.max_steps must be >= 1, got {cfg.eval.max_steps}")
+        return int(cfg.eval.max_steps)
+    task = target_spec(cfg).task
+    if task not in EVAL_HORIZON:
+        raise LpsError(f"eval.max_steps: no standard horizon for task {task!r} (known: {', '.join(EVAL_HORIZON)}); set it")
+    return EVAL_HORIZON[task]
+
+
+def resolve_eval(cfg, default_split: str = "dev"):
+    """A copy of ``cfg`` whose ``eval.split`` and ``eval.max_steps`` are concrete (what a result
+    depends on and records)."""
+    import copy
+
+    cfg = copy.deepcopy(cfg)
+    cfg.eval.split = cfg.eval.split or default_split
+    cfg.eval.max_steps = eval_horizon(cfg)
+    for s in cfg.eval.seeds:
+        split_base_seed(cfg.eval.split, s)
+    return cfg
 
 
 def steering_planner(method: str, cfg, policy, device):
@@ -98,19 +150,25 @@ def run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int |
     device = resolve_device(cfg.device)
     policy = load_policy(require_done(cfg, "policy"), device)
     cams = list(dict.fromkeys([*policy.cameras, *([cfg.data.camera] if method != "bc" else [])]))
-    env = make_env_from_dataset(target_spec(cfg), seed=cfg.seed, cameras=cams, horizon=ec.max_steps)
+    if ec.split is None or ec.max_steps is None:
+        raise LpsError("run_job needs a config from resolve_eval (a concrete eval.split and eval.max_steps)")
+    base = split_base_seed(ec.split, seed)
+    # the scene is built from the episodes' base seed, not the training seed: every training
+    # seed and method meets the same episodes
+    env = make_env_from_dataset(target_spec(cfg), seed=base, cameras=cams, horizon=ec.max_steps)
     try:
         seed_everything(seed)
         planner, observer, reset = (None, None, None) if method == "bc" else steering_planner(method, cfg, policy, device)
-        return rollout_policy(policy, env, ec.episodes, seed=EVAL_SEED_BASE + seed, max_steps=ec.max_steps,
+        return rollout_policy(policy, env, ec.episodes, seed=base, max_steps=ec.max_steps,
                               video_dir=video_dir, videos=ec.videos, planner=planner, observer=observer, on_reset=reset,
                               desc=f"{method} seed {seed}", position=position)
     finally:
         env.close()
 
 
-def evaluate(cfg, out_dir: Path | None = None) -> dict[str, Any]:
-    """Evaluate every method of ``cfg.eval.methods`` over ``cfg.eval.seeds``; write the artifacts.
+def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> dict[str, Any]:
+    """Evaluate every method of ``cfg.eval.methods`` over ``cfg.eval.seeds`` of split
+    ``eval.split`` (``default_split`` when unset); write the artifacts.
 
     Each (method, seed) result is kept in ``per_seed/<method>_seed<S>.json`` with what it
     depends on (:func:`job_key`): a run that stopped part-way resumes, and adding seeds or
@@ -122,7 +180,9 @@ def evaluate(cfg, out_dir: Path | None = None) -> dict[str, Any]:
 
     from lpstrain.data import target_spec
     from lpstrain.report import write_results
+    from lpstrain.significance import steps_to_success
 
+    cfg = resolve_eval(cfg, default_split)
     ec = cfg.eval
     for m in ec.methods:
         if m not in METHODS:
@@ -167,10 +227,15 @@ def evaluate(cfg, out_dir: Path | None = None) -> dict[str, Any]:
 
     spec = target_spec(cfg)
     results: dict[str, Any] = {"experiment": cfg.name, "task": spec.task, "robot": spec.embodiment,
+                               "split": ec.split, "max_steps": ec.max_steps, "train_seed": cfg.seed,
+                               "episode_seed_bases": {str(s): split_base_seed(ec.split, s) for s in ec.seeds},
                                "episodes_per_seed": ec.episodes, "seeds": list(ec.seeds), "methods": {}}
     for method in ec.methods:
         per_seed = {str(seed): done[method, seed] for seed in ec.seeds}
         rates = np.array([r["success_rate"] for r in per_seed.values()])
-        results["methods"][method] = {"per_seed": per_seed, "mean": float(rates.mean()), "std": float(rates.std())}
+        successes = [x for r in per_seed.values() for x in r["successes"]]
+        lengths = [x for r in per_seed.values() for x in r["lengths"]]
+        results["methods"][method] = {"per_seed": per_seed, "mean": float(rates.mean()), "std": float(rates.std()),
+                                      "steps_to_success": steps_to_success(successes, lengths)}
     write_results(results, out_dir)
     return results

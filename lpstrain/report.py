@@ -1,5 +1,13 @@
 """Results files: ``results.json``, a markdown table in the layout of the paper's Robomimic
-table (one row per method, success rate mean ± std over seeds), and a bar plot."""
+table (one row per method, success rate mean ± std), and plots.
+
+:func:`write_results` writes one evaluation (``lps eval``: ± over evaluation seeds).
+:func:`write_experiment` writes an experiment's table (``lps experiment``): ± over training
+seeds, steps to success, per method against BC of the same row label a paired bootstrap 95%
+interval of the success difference and McNemar's exact p over all paired episodes, the policy
+checkpoints chosen on dev episodes (with their learning curves) and the value diagnostics.
+Every file names the split its episodes come from.
+"""
 
 from __future__ import annotations
 
@@ -7,45 +15,76 @@ import json
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from lpsdata.errors import LpsError
+
 LABELS = {"bc": "BC (Diffusion Policy)", "lps": "LPS", "vanilla": "LPS, vanilla value", "bootstrap": "LPS, bootstrap value"}
+VALUE_DIAGNOSTICS = ("value/cos_sim", "value/penalty", "value/return_expert", "value/return_policy")
+"""Keys of the value stage's metrics.jsonl whose final values the report shows (when logged)."""
+BOOTSTRAP_RESAMPLES = 10000
+BOOTSTRAP_SEED = 0
 
 
 def fmt_rate(mean: float, std: float) -> str:
     return f"{100 * mean:.1f} ± {100 * std:.1f}"
 
 
-def results_table(rows: list[dict[str, Any]], task: str) -> str:
-    """rows: ``{"label", "mean", "std", "episodes", "seeds"}`` -> markdown."""
-    lines = [f"| Method | {task} success (%) | episodes x seeds |", "|---|---|---|"]
+def fmt_steps(s: dict[str, Any] | None) -> str:
+    if not s or s.get("mean") is None:
+        return "–"
+    return f"{s['mean']:.0f} / {s['median']:.0f}"
+
+
+def results_table(rows: list[dict[str, Any]], task: str, spread: str = "seeds") -> str:
+    """rows: ``{"label", "mean", "std", "episodes", "seeds"}`` (+ ``steps_to_success``) -> markdown."""
+    lines = [f"| Method | {task} success (%), mean ± std over {spread} | steps to success, mean / median | episodes x {spread} |",
+             "|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['label']} | {fmt_rate(r['mean'], r['std'])} | {r['episodes']} x {r['seeds']} |")
+        lines.append(f"| {r['label']} | {fmt_rate(r['mean'], r['std'])} | {fmt_steps(r.get('steps_to_success'))} "
+                     f"| {r['episodes']} x {r['seeds']} |")
     return "\n".join(lines) + "\n"
 
 
-def plot_rows(rows: list[dict[str, Any]], path: Path, title: str) -> None:
+def _plt():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(max(4, 1.4 * len(rows)), 3.5), dpi=120)
+    return plt
+
+
+def _bars(ax, rows: list[dict[str, Any]]) -> None:
     xs = range(len(rows))
     ax.bar(xs, [100 * r["mean"] for r in rows], yerr=[100 * r["std"] for r in rows], capsize=4,
            color=["#888888" if r.get("method") == "bc" else "#3a7bd5" for r in rows])
     ax.set_xticks(list(xs), [r["label"] for r in rows], rotation=20, ha="right", fontsize=8)
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(0, 105)
+
+
+def plot_rows(rows: list[dict[str, Any]], path: Path, title: str) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(max(4, 1.4 * len(rows)), 3.5), dpi=120)
+    _bars(ax, rows)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
 
 
+def split_title(results: dict[str, Any]) -> str:
+    split = results.get("split")
+    return f"{split} episodes, horizon {results.get('max_steps')}" if split else "episodes of an unrecorded split"
+
+
 def rows_from_results(results: dict[str, Any], prefix: str = "") -> list[dict[str, Any]]:
     rows = []
     for method, r in results["methods"].items():
         rows.append({"label": prefix + LABELS.get(method, method), "method": method, "mean": r["mean"], "std": r["std"],
-                     "episodes": results["episodes_per_seed"], "seeds": len(results["seeds"])})
+                     "episodes": results["episodes_per_seed"], "seeds": len(results["seeds"]),
+                     "steps_to_success": r.get("steps_to_success")})
     return rows
 
 
@@ -54,6 +93,221 @@ def write_results(results: dict[str, Any], out_dir: Path) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "results.json").write_text(json.dumps(results, indent=2))
     rows = rows_from_results(results)
-    title = f"{results['task']} ({results['robot']}), {results['experiment']}"
-    (out_dir / "results.md").write_text(f"## {title}\n\n" + results_table(rows, results["task"]))
+    title = f"{results['task']} ({results['robot']}), {results['experiment']}, {split_title(results)}"
+    (out_dir / "results.md").write_text(f"## {title}\n\n" + results_table(rows, results["task"], "evaluation seeds"))
     plot_rows(rows, out_dir / "success.png", title)
+
+
+# ---------------------------------------------------------------------------- experiment
+def episode_outcomes(results: dict[str, Any], method: str, train_seed: int) -> dict[tuple[int, int, int], tuple[bool, int]]:
+    """``{(train seed, episode seed, episode index): (success, length)}`` of one method's evaluation."""
+    out = {}
+    for r in results["methods"][method]["per_seed"].values():
+        for i, (s, n, es) in enumerate(zip(r["successes"], r["lengths"], r["seeds"])):
+            out[train_seed, int(es), i] = (bool(s), int(n))
+    return out
+
+
+def final_metrics(run_dir: Path, keys: tuple[str, ...] = VALUE_DIAGNOSTICS) -> dict[str, float]:
+    """The last logged value of each of ``keys`` in a run's metrics.jsonl (keys never logged are left out)."""
+    f = Path(run_dir) / "metrics.jsonl"
+    out: dict[str, float] = {}
+    if f.is_file():
+        for line in f.read_text().splitlines():
+            if line.strip():
+                row = json.loads(line)
+                out.update({k: float(row[k]) for k in keys if k in row})
+    return out
+
+
+def paired_against(rows_eps: dict[tuple, tuple[bool, int]], bc_eps: dict[tuple, tuple[bool, int]], what: str) -> dict[str, Any]:
+    """Paired bootstrap interval and McNemar's p of a method against BC on their common episodes
+    (which must be all of each one's)."""
+    from lpstrain.significance import mcnemar_exact, paired_bootstrap
+
+    if set(rows_eps) != set(bc_eps):
+        raise LpsError(f"{what}: the method and BC were not evaluated on the same episodes "
+                       f"({len(set(rows_eps) ^ set(bc_eps))} episodes differ); paired statistics need the same ones")
+    keys = sorted(rows_eps)
+    a = [rows_eps[k][0] for k in keys]
+    b = [bc_eps[k][0] for k in keys]
+    boot = paired_bootstrap(a, b, resamples=BOOTSTRAP_RESAMPLES, seed=BOOTSTRAP_SEED)
+    mc = mcnemar_exact(a, b)
+    return {"pairs": len(keys), "diff": boot["diff"], "ci_low": boot["low"], "ci_high": boot["high"],
+            "ci_level": boot["level"], "bootstrap": {"resamples": boot["resamples"], "seed": boot["seed"]},
+            "mcnemar_p": mc["p"], "method_only": mc["a_only"], "bc_only": mc["b_only"], "both": mc["both"],
+            "neither": mc["neither"]}
+
+
+def experiment_rows(evals: list[tuple[Any, dict[str, Any]]]) -> list[dict[str, Any]]:
+    """One row per (variant, method) from ``[(SeedRun, evaluate() result)]``."""
+    from lpstrain.policy.select import read_selection
+    from lpstrain.significance import mean_std, steps_to_success
+    from lpstrain.value.train import value_run_name
+
+    order: list[tuple[int, str]] = []
+    by_row: dict[tuple[int, str], list[tuple[Any, dict[str, Any]]]] = {}
+    for run, res in evals:
+        for m in run.variant.methods:
+            if (run.index, m) not in by_row:
+                order.append((run.index, m))
+            by_row.setdefault((run.index, m), []).append((run, res))
+    rows, episodes = [], {}
+    for idx, method in order:
+        group = by_row[idx, method]
+        v = group[0][0].variant
+        eps: dict[tuple, tuple[bool, int]] = {}
+        rates, per_seed, splits, horizons, n_eps = [], {}, set(), set(), set()
+        policy, value = {}, {}
+        for run, res in group:
+            o = episode_outcomes(res, method, run.train_seed)
+            eps.update(o)
+            rate = float(np.mean([s for s, _ in o.values()]))
+            rates.append(rate)
+            per_seed[str(run.train_seed)] = rate
+            splits.add(res.get("split"))
+            horizons.add(res.get("max_steps"))
+            n_eps.add(len(o))
+            sel = read_selection(run.cfg.run_dir("policy"))
+            if sel is not None:
+                at = next((p for p in sel["points"] if p["step"] == sel["selected_step"]), None)
+                policy[str(run.train_seed)] = {"selected_step": sel["selected_step"], "last_step": sel["last_step"],
+                                               "dev_success": at["success_rate"] if at else None,
+                                               "curve": str(run.cfg.run_dir("policy") / "selection" / "curve.png")}
+            if method != "bc":
+                value[str(run.train_seed)] = final_metrics(run.cfg.run_dir(value_run_name(method)))
+        if len(splits) != 1 or len(horizons) != 1 or len(n_eps) != 1:
+            raise LpsError(f"row {v.label!r} {method}: its training seeds were evaluated on different splits, "
+                           f"horizons or episode counts ({splits}, {horizons}, {n_eps})")
+        mean, std = mean_std(rates)
+        row = {"label": f"{v.label}: {v.names.get(method, LABELS.get(method, method))}", "method": method,
+               "variant": v.label, "experiment": group[0][0].cfg.name, "split": splits.pop(), "max_steps": horizons.pop(),
+               "mean": mean, "std": std, "per_train_seed": per_seed, "train_seeds": [r.train_seed for r, _ in group],
+               "episodes": n_eps.pop(), "seeds": len(group),
+               "steps_to_success": steps_to_success([s for s, _ in eps.values()], [n for _, n in eps.values()]),
+               "policy": policy}
+        if method != "bc":
+            finals = [d for d in value.values() if d]
+            row["value"] = {"per_train_seed": value,
+                            "mean": {k: float(np.mean([d[k] for d in finals if k in d]))
+                                     for k in VALUE_DIAGNOSTICS if any(k in d for d in finals)}}
+        rows.append(row)
+        episodes[len(rows) - 1] = eps
+    for i, row in enumerate(rows):
+        if row["method"] == "bc":
+            continue
+        ref = next((j for j, r in enumerate(rows) if r["method"] == "bc" and r["variant"] == row["variant"]), None)
+        if ref is not None:
+            row["vs_bc"] = paired_against(episodes[i], episodes[ref], row["label"])
+            row["vs_bc"]["bc_row"] = rows[ref]["label"]
+    return rows
+
+
+def experiment_markdown(rows: list[dict[str, Any]], name: str, task: str) -> str:
+    split, horizon = rows[0]["split"], rows[0]["max_steps"]
+    out = [f"## {name}: {task}, {split} episodes (horizon {horizon})", "",
+           f"Success on the **{split}** split; ± is the standard deviation over training seeds; each row's "
+           f"episodes are the same for every method (paired).", "",
+           results_table(rows, task, "training seeds")]
+    cmp = [r for r in rows if "vs_bc" in r]
+    if cmp:
+        out += [f"### Against BC, paired over all {split} episodes", "",
+                "| Method | success − BC (points) | 95% paired bootstrap interval | McNemar exact p | method-only / BC-only | pairs |",
+                "|---|---|---|---|---|---|"]
+        for r in cmp:
+            c = r["vs_bc"]
+            out.append(f"| {r['label']} | {100 * c['diff']:+.1f} | [{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] "
+                       f"| {c['mcnemar_p']:.3g} | {c['method_only']} / {c['bc_only']} | {c['pairs']} |")
+        out.append(f"\nBootstrap: {BOOTSTRAP_RESAMPLES} resamples of the paired episodes, seed {BOOTSTRAP_SEED}.\n")
+    pol = [r for r in rows if r["policy"] and r["method"] == "bc"]
+    if pol:
+        out += ["### Policy checkpoints, chosen on dev episodes", "",
+                "| Row | training seed | selected step (of last) | dev success (%) | learning curve |", "|---|---|---|---|---|"]
+        for r in pol:
+            for k, p in r["policy"].items():
+                dev = "–" if p["dev_success"] is None else f"{100 * p['dev_success']:.0f}"
+                out.append(f"| {r['label']} | {k} | {p['selected_step']} ({p['last_step']}) | {dev} | {p['curve']} |")
+        out.append("")
+    val = [r for r in rows if r.get("value", {}).get("mean")]
+    if val:
+        keys = [k for k in VALUE_DIAGNOSTICS if any(k in r["value"]["mean"] for r in val)]
+        out += ["### Value diagnostics, final logged values (mean over training seeds)", "",
+                "| Row | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
+        for r in val:
+            out.append(f"| {r['label']} | " + " | ".join(
+                f"{r['value']['mean'][k]:.4g}" if k in r["value"]["mean"] else "–" for k in keys) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
+def plot_experiment(rows: list[dict[str, Any]], path: Path, title: str) -> None:
+    """Success bars (± over training seeds) and, per method, its difference from BC with the
+    paired 95% interval."""
+    plt = _plt()
+    cmp = [r for r in rows if "vs_bc" in r]
+    fig, axes = plt.subplots(1, 2 if cmp else 1, figsize=(max(4, 1.4 * len(rows)) + (3.5 if cmp else 0), 3.8), dpi=120,
+                             squeeze=False)
+    _bars(axes[0, 0], rows)
+    axes[0, 0].set_title(title, fontsize=8)
+    if cmp:
+        ax = axes[0, 1]
+        d = [100 * r["vs_bc"]["diff"] for r in cmp]
+        lo = [100 * (r["vs_bc"]["diff"] - r["vs_bc"]["ci_low"]) for r in cmp]
+        hi = [100 * (r["vs_bc"]["ci_high"] - r["vs_bc"]["diff"]) for r in cmp]
+        ax.errorbar(range(len(cmp)), d, yerr=[lo, hi], fmt="o", capsize=4, color="#3a7bd5")
+        ax.axhline(0, color="#888888", lw=0.8)
+        ax.set_xticks(range(len(cmp)), [f"{r['label']}\np={r['vs_bc']['mcnemar_p']:.2g}" for r in cmp], rotation=20,
+                      ha="right", fontsize=7)
+        ax.set_xlim(-0.6, len(cmp) - 0.4)
+        ax.set_ylabel("success − BC (points), paired 95% CI")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def plot_policy_curves(rows: list[dict[str, Any]], path: Path) -> bool:
+    """Every BC row's dev learning curves (one line per training seed) in one figure."""
+    from lpstrain.policy.select import read_selection
+
+    curves = []
+    for r in rows:
+        if r["method"] != "bc":
+            continue
+        for k, p in r["policy"].items():
+            sel = read_selection(Path(p["curve"]).parent.parent)
+            if sel is not None:
+                curves.append((f"{r['variant']}, seed {k}", sel))
+    if not curves:
+        return False
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.5, 3.5), dpi=120)
+    for label, sel in curves:
+        steps = [p["step"] for p in sel["points"]]
+        line, = ax.plot(steps, [100 * p["success_rate"] for p in sel["points"]], "o-", ms=3, label=label)
+        ax.axvline(sel["selected_step"], color=line.get_color(), ls=":", lw=0.8)
+    ax.set_xlabel("policy step")
+    ax.set_ylabel(f"dev success (%), {curves[0][1]['episodes']} episodes")
+    ax.set_ylim(-2, 102)
+    ax.legend(fontsize=6)
+    ax.set_title("BC on dev episodes (dotted: selected checkpoint)", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return True
+
+
+def write_experiment(evals: list[tuple[Any, dict[str, Any]]], out: Path, manifest: str, name: str, task: str) -> list[dict[str, Any]]:
+    """``results.json``, ``results.md``, ``success.png`` (and ``policy_curves.png``) of an experiment."""
+    rows = experiment_rows(evals)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = {"manifest": manifest, "name": name, "task": task, "split": rows[0]["split"], "max_steps": rows[0]["max_steps"],
+           "statistics": {"spread": "population std over training seeds",
+                          "vs_bc": f"paired bootstrap ({BOOTSTRAP_RESAMPLES} resamples, seed {BOOTSTRAP_SEED}) "
+                                   "and McNemar's exact test over all paired episodes"},
+           "rows": rows}
+    (out / "results.json").write_text(json.dumps(doc, indent=2))
+    (out / "results.md").write_text(experiment_markdown(rows, name, task))
+    plot_experiment(rows, out / "success.png", f"{name}, {rows[0]['split']} episodes")
+    plot_policy_curves(rows, out / "policy_curves.png")
+    return rows

@@ -276,10 +276,11 @@ def read_checkpoint_json(ckpt: Path, name: str) -> dict[str, Any]:
 
 
 def find_checkpoint(path: str | Path) -> Path:
-    """A checkpoint directory from a run directory (its ``last``), a ``checkpoints`` directory
-    or a checkpoint directory itself."""
+    """A checkpoint directory from a run directory (its ``selected`` checkpoint when
+    :mod:`lpstrain.policy.select` chose one, else ``last``), a ``checkpoints`` directory or a
+    checkpoint directory itself."""
     p = Path(path)
-    for cand in (p, p / "checkpoints" / "last", p / "last"):
+    for cand in (p, p / "checkpoints" / "selected", p / "checkpoints" / "last", p / "selected", p / "last"):
         if (cand / "model.safetensors").is_file():
             return cand.resolve()
     raise LpsError(f"{p}: no checkpoint found (expected a run directory with checkpoints/last)")

@@ -15,10 +15,11 @@ from lpsdata.errors import LpsError
 STAGES = {
     "pretrain": "lpstrain.world_model.train:run_pretrain",
     "policy": "lpstrain.policy.train:run_policy",
+    "select": "lpstrain.policy.select:run_select",
     "finetune": "lpstrain.world_model.train:run_finetune",
     "value": "lpstrain.value.train:run_value",
 }
-ORDER = ("pretrain", "policy", "finetune", "value")
+ORDER = ("pretrain", "policy", "select", "finetune", "value")
 
 
 def stage_function(name: str):
@@ -29,7 +30,8 @@ def stage_function(name: str):
 
 
 def run_stage(name: str, cfg) -> list[Path]:
-    """Run one stage, or all four in order for ``all`` (a finished stage is reused)."""
+    """Run one stage, or all in order for ``all`` (a finished stage is reused; ``select`` picks
+    the policy checkpoint the later stages load)."""
     names = ORDER if name == "all" else (name,)
     if name != "all":
         stage_function(name)  # validate the name before anything runs

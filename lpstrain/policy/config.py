@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 
 @dataclass
@@ -64,6 +65,12 @@ class PolicyConfig:
     """Steps between checkpoints (a last one is always written)."""
     amp: bool = True
     """bfloat16 autocast on CUDA (ignored on the CPU)."""
+    select: Literal["last", "best_dev"] = "last"
+    """Which checkpoint BC and steering use (:mod:`lpstrain.policy.select`): ``last``, or
+    ``best_dev``, the kept checkpoint with the highest success on dev episodes (ties: the later
+    one). Either way the dev learning curve is written beside the run when ``select_episodes`` > 0."""
+    select_episodes: int = 0
+    """Dev episodes per kept checkpoint for the learning curve (0: none; ``best_dev`` needs >= 1)."""
 
 
 PRESETS: dict[str, dict] = {

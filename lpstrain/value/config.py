@@ -49,7 +49,12 @@ class EvalConfig:
     episodes: int = 50
     """Episodes per method and seed."""
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
-    """Evaluation seeds."""
+    """Evaluation seeds (each in ``[0, 1_000_000)``): seed ``s`` of split ``p`` runs the episodes
+    of base seed ``SPLIT_SEED_BASE[p] + s`` (:mod:`lpstrain.evaluate`)."""
+    split: Literal["dev", "test"] | None = None
+    """Which stream of evaluation episodes: ``dev`` for every choice (checkpoint, budget, camera,
+    planner settings), ``test`` only for reported tables. ``None``: ``dev`` for ``lps eval``,
+    ``test`` for ``lps experiment``. The streams are disjoint from each other and from collection."""
     num_plans: int = 64
     """Plans ``B`` sampled per decision."""
     execute_steps: int = 16
@@ -61,8 +66,9 @@ class EvalConfig:
     filter: Literal["context", "episode"] = "context"
     """How the planner's start state is filtered: ``context``, from the last frames only, as
     many as the value's training used (its start states); ``episode``, over every frame so far."""
-    max_steps: int = 200
-    """Episode horizon in the simulator."""
+    max_steps: int | None = None
+    """Episode horizon in the simulator. ``None``: the task's standard evaluation horizon,
+    :data:`lpsdata.sim.EVAL_HORIZON` (robomimic's rollout horizons: Lift 400)."""
     videos: int = 2
     """Rollout mp4s written per method."""
     workers: int = 1
