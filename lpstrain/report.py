@@ -109,14 +109,19 @@ def episode_outcomes(results: dict[str, Any], method: str, train_seed: int) -> d
 
 
 def final_metrics(run_dir: Path, keys: tuple[str, ...] = VALUE_DIAGNOSTICS) -> dict[str, float]:
-    """The last logged value of each of ``keys`` in a run's metrics.jsonl (keys never logged are left out)."""
+    """The last logged value of each of ``keys`` in a run's metrics.jsonl (keys never logged are
+    left out). A ``group/name`` key is also read as ``name`` where a run logged it unprefixed."""
     f = Path(run_dir) / "metrics.jsonl"
     out: dict[str, float] = {}
     if f.is_file():
         for line in f.read_text().splitlines():
             if line.strip():
                 row = json.loads(line)
-                out.update({k: float(row[k]) for k in keys if k in row})
+                for k in keys:
+                    for name in (k, k.split("/", 1)[-1]):
+                        if name in row:
+                            out[k] = float(row[name])
+                            break
     return out
 
 

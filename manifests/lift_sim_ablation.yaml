@@ -3,7 +3,7 @@
 # `bootstrap` (policy states labelled with the expert reward) and `lps` (Algorithm 1).
 # Reuses the stages and the finished BC / LPS evaluations of `lps experiment
 # manifests/lift_sim.yaml` (50-demo variant); only the two ablation values are trained and
-# evaluated here.
+# evaluated here, for each training seed (the protocol of lift_sim.yaml).
 #
 #   lps experiment manifests/lift_sim_ablation.yaml
 name: lift_sim_ablation
@@ -22,6 +22,15 @@ data:
   policy_cameras: [agentview, robot0_eye_in_hand]
 world_model:
   image_size: 64
+policy:
+  ckpt_every: 500
+  select: best_dev
+  select_episodes: 20
+eval:
+  split: test
+  episodes: 25
+  seeds: [0, 1]
+train_seeds: [0, 1, 2]
 stage_dirs:
   pretrain: runs/lift_sim/pretrain
   policy: runs/lift_sim_50/policy

@@ -3,7 +3,8 @@
 # `vanilla` (expert states only), `bootstrap` (policy states labelled with the expert reward)
 # and `lps` (Algorithm 1). Reuses the stages and the finished BC / LPS evaluations of
 # `lps experiment manifests/lift_sim_cpu.yaml` (its 30-demo LPS-sim* variant); only the two
-# ablation values are trained and evaluated here.
+# ablation values are trained and evaluated here, for each of its training seeds (the same
+# protocol: per-seed runs under each stage directory below, test episodes, paired statistics).
 #
 #   lps experiment manifests/lift_sim_cpu_ablation.yaml
 name: lift_sim_cpu_ablation
@@ -48,13 +49,15 @@ finetune:
   log_every: 50
   ckpt_every: 250
 policy:
-  steps: 2000
+  steps: 6000
   batch_size: 32
   lr: 3.0e-4
   warmup_steps: 100
   ema_decay: 0.995
   log_every: 25
-  ckpt_every: 250
+  ckpt_every: 1000
+  select: best_dev
+  select_episodes: 20
 value:
   mode: lps
   horizon: 16
@@ -65,13 +68,14 @@ value:
   log_every: 50
   ckpt_every: 250
 eval:
-  episodes: 50
-  seeds: [0, 1, 2]
+  split: test
+  episodes: 25
+  seeds: [0, 1]
   workers: 2
   num_plans: 16
   execute_steps: 8
-  max_steps: 120
   videos: 1
+train_seeds: [0, 1, 2]
 stage_dirs:
   pretrain: runs/lift_sim_cpu/pretrain
   policy: runs/lift_sim_cpu_30/policy

@@ -1,6 +1,7 @@
 # Planning-horizon sweep (h = 4, 8, 16): how many steps of each plan are imagined, scored and
 # executed before replanning. Reuses the 50-demo -sim stages of manifests/lift_sim.yaml; only
-# evaluation runs here.
+# evaluation runs here. A choice of planner setting: it is made on dev episodes (eval.split: dev),
+# with the runs of training seed 0.
 #
 #   lps experiment manifests/lift_sim_horizon.yaml
 name: lift_sim_horizon
@@ -19,6 +20,15 @@ data:
   policy_cameras: [agentview, robot0_eye_in_hand]
 world_model:
   image_size: 64
+policy:
+  ckpt_every: 500
+  select: best_dev
+  select_episodes: 20
+eval:
+  split: dev
+  episodes: 25
+  seeds: [0, 1]
+train_seeds: [0]
 stage_dirs:
   pretrain: runs/lift_sim/pretrain
   policy: runs/lift_sim_50/policy
