@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -72,9 +73,11 @@ def checkpoint_key(ckpt: Path, episodes: int, max_steps: int, base_seed: int, st
             "max_steps": max_steps, "episode_seed_base": base_seed, "store": str(Path(store).resolve()), "target": target}
 
 
-def rollout_checkpoint(cfg, ckpt: str, episodes: int, max_steps: int, base_seed: int,
-                       position: int | None = None, threads: int | None = None) -> dict[str, Any]:
-    """BC rollouts of one checkpoint on dev episodes (in a simulator of its own)."""
+def rollout_checkpoints(cfg, ckpts: list[str], episodes: int, max_steps: int, base_seed: int,
+                        position: int | None = None, threads: int | None = None,
+                        on_result: Callable[[int, dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
+    """BC rollouts of each checkpoint on the same dev episodes, in one simulator of their own;
+    ``on_result(i, result)`` is called as checkpoint ``i`` finishes."""
     import torch
 
     from lpsdata.sim import make_env_from_dataset
@@ -85,14 +88,21 @@ def rollout_checkpoint(cfg, ckpt: str, episodes: int, max_steps: int, base_seed:
 
     if threads:
         torch.set_num_threads(threads)
-    policy = load_policy(ckpt, resolve_device(cfg.device))
+    device = resolve_device(cfg.device)
+    policy = load_policy(ckpts[0], device)
     env = make_env_from_dataset(target_spec(cfg), seed=base_seed, cameras=list(policy.cameras), horizon=max_steps)
+    out = []
     try:
-        seed_everything(base_seed)
-        return rollout_policy(policy, env, episodes, seed=base_seed, max_steps=max_steps, video_dir=None, videos=0,
-                              desc=f"select {Path(ckpt).name}", position=position)
+        for i, ckpt in enumerate(ckpts):
+            policy = policy if i == 0 else load_policy(ckpt, device)
+            seed_everything(base_seed)
+            out.append(rollout_policy(policy, env, episodes, seed=base_seed, max_steps=max_steps, video_dir=None,
+                                      videos=0, desc=f"select {Path(ckpt).name}", position=position))
+            if on_result is not None:
+                on_result(len(out) - 1, out[-1])
     finally:
         env.close()
+    return out
 
 
 def point_selected(run_dir: Path, step: int) -> Path:
@@ -155,16 +165,18 @@ def run_select(cfg) -> Path:
         results[step] = res
 
     workers = min(cfg.eval.workers, len(todo))
-    if workers <= 1:
-        for step, ckpt, key in todo:
-            keep(step, key, rollout_checkpoint(cfg, str(ckpt), pc.select_episodes, max_steps, base))
-    else:
+    if workers == 1:  # one simulator for every checkpoint; each result kept as it comes
+        rollout_checkpoints(cfg, [str(c) for _, c, _ in todo], pc.select_episodes, max_steps, base,
+                            on_result=lambda i, r: keep(todo[i][0], todo[i][2], r))
+    elif workers > 1:
         threads = max(1, (os.cpu_count() or 1) // workers)
+        chunks = [todo[i::workers] for i in range(workers)]
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-            futures = {pool.submit(rollout_checkpoint, cfg, str(ckpt), pc.select_episodes, max_steps, base, i % workers,
-                                   threads): (step, key) for i, (step, ckpt, key) in enumerate(todo)}
+            futures = {pool.submit(rollout_checkpoints, cfg, [str(c) for _, c, _ in chunk], pc.select_episodes, max_steps,
+                                   base, i, threads): chunk for i, chunk in enumerate(chunks)}
             for fut in as_completed(futures):
-                keep(*futures[fut], fut.result())
+                for (step, _, key), r in zip(futures[fut], fut.result()):
+                    keep(step, key, r)
 
     metrics = read_metrics(run_dir)
     points, prev = [], 0

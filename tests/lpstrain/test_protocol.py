@@ -335,7 +335,7 @@ def tiny_experiment(tmp_path_factory):
     os.chdir(root)  # the manifest's relative store and run paths land here
     try:
         lines: list[str] = []
-        out = run_experiment(manifest, log=lines.append)
+        out = root / run_experiment(manifest, log=lines.append)
     finally:
         os.chdir(cwd)
     return root, manifest, out, lines
