@@ -56,17 +56,19 @@ def eval_cmd(
     args: list[str] = typer.Argument(
         None,
         help="manifest=PATH, then key=value overrides (e.g. eval.methods=bc,lps eval.episodes=50 "
-        "eval.seeds=0,1,2). The short forms methods=, episodes=, seeds=, num_plans=, workers= set the "
-        "eval.* keys. Finished (method, seed) results are reused; workers=N runs N at a time.",
+        "eval.seeds=0,1,2). The short forms methods=, episodes=, seeds=, num_plans=, workers=, split= set the "
+        "eval.* keys. split=dev (the default) or split=test (frozen episodes, for reported tables only). "
+        "Finished (method, seed) results are reused; workers=N runs N at a time.",
     ),
 ) -> None:
-    """Closed-loop evaluation in robosuite: success rates per method over seeds, a results
-    table, a bar plot and rollout videos in runs/<experiment>/eval/."""
+    """Closed-loop evaluation in robosuite: success rates per method over seeds of the dev (or
+    test) episodes at the task's standard horizon, a results table, a bar plot and rollout
+    videos in runs/<experiment>/eval/."""
     from lpstrain.config import load_config
     from lpstrain.evaluate import evaluate
 
     manifest, rest = split_args(args or [])
-    short = {"methods", "episodes", "seeds", "num_plans", "workers"}
+    short = {"methods", "episodes", "seeds", "num_plans", "workers", "split"}
     kv = [f"eval.{a}" if a.split("=", 1)[0] in short else a for a in rest]
     cfg = load_config(manifest, kv)
     evaluate(cfg)
@@ -81,8 +83,11 @@ def experiment(
     manifest: str = typer.Argument(..., help="Manifest with a `grid` of variants (e.g. manifests/lift_sim.yaml)."),
     args: list[str] = typer.Argument(None, help="key=value overrides applied to every variant."),
 ) -> None:
-    """Run a grid of variants (train what is missing, reuse finished stages, evaluate) and
-    write one results table to runs/<experiment>/experiment/."""
+    """Run a grid of variants under the evaluation protocol and write one results table to
+    runs/<experiment>/experiment/: build what the store is missing (the manifest's store_recipe),
+    train each (variant, training seed) (finished stages are reused), choose the policy
+    checkpoint on dev episodes, evaluate on the test episodes, and report mean ± std over
+    training seeds with paired statistics against BC."""
     from lpstrain.experiment import run_experiment
 
     out = run_experiment(manifest, list(args or []))

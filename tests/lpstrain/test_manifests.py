@@ -45,5 +45,8 @@ def test_grids_agree_with_the_runs_they_reuse(name, base, demos):
     assert (cfg.store, cfg.data.camera, cfg.data.target_episodes, cfg.data.heldout_episodes) == (
         variant.store, variant.data.camera, variant.data.target_episodes, variant.data.heldout_episodes)
     assert cfg.world_model == variant.world_model and cfg.value == variant.value
+    # the reused policy runs are selected with the same settings, per training seed
+    assert cfg.policy == variant.policy
+    assert set(cfg.train_seeds) <= set(variant.train_seeds)
     if "eval" in cfg.stage_dirs:
         assert cfg.stage_dirs["eval"] == str(variant.run_dir("eval")) and cfg.eval == variant.eval

@@ -400,3 +400,23 @@ def test_tiny_protocol_experiment_rerun_builds_and_trains_nothing(tiny_experimen
         os.chdir(cwd)
     assert not any("collecting" in x for x in lines)
     assert {p: p.stat().st_mtime_ns for p in per_seed} == before  # no episode ran again
+
+
+def test_camera_choice_grid_is_on_dev_and_reuses_the_table_runs():
+    """The design choice (which camera the world model sees) is made on dev episodes, with the
+    runs of the reported grid, and never writes into its test evaluations."""
+    from lpstrain.experiment import grid_runs
+
+    table = {(r.cfg.name, r.train_seed): r.cfg for r in grid_runs(ROOT / "manifests" / "lift_sim_cpu.yaml")}
+    runs = grid_runs(ROOT / "manifests" / "lift_sim_cpu_camera.yaml")
+    assert {r.cfg.data.camera for r in runs} == {"robot0_eye_in_hand", "agentview"}
+    ref = table["lift_sim_cpu_30", 0]
+    test_evals = {c.run_dir("eval") for c in table.values()}
+    for r in runs:
+        assert r.cfg.eval.split == "dev" and r.cfg.run_dir("eval") not in test_evals
+        assert r.cfg.run_dir("policy") == ref.run_dir("policy") and r.cfg.policy == ref.policy
+    wrist = next(r.cfg for r in runs if r.cfg.data.camera == "robot0_eye_in_hand")
+    assert [wrist.run_dir(s) for s in ("pretrain", "finetune", "value")] == [ref.run_dir(s) for s in ("pretrain", "finetune", "value")]
+    assert wrist.world_model == ref.world_model and wrist.value == ref.value
+    cfg = load_config(ROOT / "manifests" / "lift_sim_cpu_camera.yaml")
+    assert {f.camera for f in cfg.store_recipe.flow} == {"robot0_eye_in_hand", "agentview"}

@@ -1,0 +1,102 @@
+# Which camera the world model sees, decided on dev episodes (the protocol's rule for every
+# design choice): LPS-sim* with a world model of the wrist camera (robot0_eye_in_hand, what
+# lift_sim_cpu.yaml uses) against one of the agentview camera, both 64 px, both steering the
+# same 30-demo policy of lift_sim_cpu.yaml (training seed 0, its checkpoint chosen on dev), on
+# 50 dev episodes at the Lift horizon. The wrist camera was first chosen on the retired
+# evaluation seeds; this grid is the dev-episode evidence.
+#
+#   lps experiment manifests/lift_sim_cpu_camera.yaml
+#
+# Reuses the 30-demo runs of `lps experiment manifests/lift_sim_cpu.yaml` (the policy, the
+# wrist-camera pretraining, finetuning and value of training seed 0); its evaluations go to
+# runs/lift_sim_cpu_camera*/eval/ (dev), never to the grid's test evaluations. The agentview
+# world model needs its own pretraining (and the store's agentview flow, which store_recipe adds).
+name: lift_sim_cpu_camera
+store: data/lift_sim.zarr
+preset: small
+seed: 0
+data:
+  pretrain:
+    - {dataset: Lift_IIWA, weight: 1.0}
+    - {dataset: Lift_UR5e, weight: 1.0}
+    - {dataset: Lift_Kinova3, weight: 1.0}
+  target: Lift_Panda
+  heldout_episodes: 0
+  camera: robot0_eye_in_hand
+  policy_cameras: [agentview, robot0_eye_in_hand]
+world_model:
+  image_size: 64
+  deter: 256
+  hidden: 256
+  stoch: 16
+  classes: 16
+  cnn_depth: 16
+  mlp_units: 128
+  flow_depth: 8
+  reward_bins: 63
+pretrain:
+  action_source: flow
+  steps: 2000
+  batch_size: 8
+  seq_len: 16
+  lr: 3.0e-4
+  log_every: 50
+  ckpt_every: 250
+finetune:
+  from_pretrained: true
+  action_norm: minmax
+  steps: 2000
+  batch_size: 8
+  seq_len: 16
+  lr: 3.0e-4
+  log_every: 50
+  ckpt_every: 250
+policy:
+  steps: 6000
+  batch_size: 32
+  lr: 3.0e-4
+  warmup_steps: 100
+  ema_decay: 0.995
+  log_every: 25
+  ckpt_every: 1000
+  select: best_dev
+  select_episodes: 20
+value:
+  mode: lps
+  horizon: 16
+  units: 64
+  layers: 2
+  steps: 500
+  batch_size: 16
+  log_every: 50
+  ckpt_every: 250
+eval:
+  split: dev
+  episodes: 25
+  seeds: [0, 1]
+  workers: 2
+  num_plans: 16
+  execute_steps: 8
+  videos: 1
+train_seeds: [0]
+store_recipe:
+  collect:
+    - {task: Lift, robot: IIWA, episodes: 100, image_size: 84, seed: 0}
+    - {task: Lift, robot: UR5e, episodes: 100, image_size: 84, seed: 0}
+    - {task: Lift, robot: Kinova3, episodes: 100, image_size: 84, seed: 0}
+    - {task: Lift, robot: Panda, episodes: 50, image_size: 84, seed: 0}
+  flow:
+    - {camera: robot0_eye_in_hand, method: dis-medium}
+    - {camera: agentview, method: dis-medium}
+  stats: true
+grid:
+  - label: "30 demos"
+    set: ["name=lift_sim_cpu_30", "data.target_episodes=30", "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain",
+          "stage_dirs.eval=runs/lift_sim_cpu_camera/eval"]
+    methods: [bc, lps]
+    names: {lps: "LPS-sim*, wrist camera"}
+  - label: "30 demos"
+    set: ["name=lift_sim_cpu_camera_agentview", "data.target_episodes=30", "data.camera=agentview",
+          "stage_dirs.pretrain=runs/lift_sim_cpu_camera_agentview/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_30/policy"]
+    methods: [lps]
+    names: {lps: "LPS-sim*, agentview camera"}
