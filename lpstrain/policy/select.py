@@ -193,7 +193,7 @@ def run_select(cfg) -> Path:
     tmp = out / ".curve.tmp"
     tmp.write_text(json.dumps(curve, indent=2))
     tmp.replace(out / "curve.json")
-    plot_curve(curve, out / "curve.png", f"{cfg.name}: policy on dev episodes")
+    plot_curve(curve, out / "curve.png", f"{run_dir}: policy on dev episodes")
     point_selected(run_dir, selected)
     return run_dir
 
