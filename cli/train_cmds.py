@@ -35,7 +35,7 @@ def split_args(args: list[str]) -> tuple[str | None, list[str]]:
 def train(
     args: list[str] = typer.Argument(
         None,
-        help="stage=pretrain|policy|finetune|value|all, manifest=PATH, then key=value overrides of "
+        help="stage=pretrain|policy|select|finetune|value|all, manifest=PATH, then key=value overrides of "
         "the manifest (e.g. finetune.steps=2000 preset=tiny device=cuda).",
     ),
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),
@@ -58,7 +58,7 @@ def train(
         else:
             kv.append(a)
     if stage is None:
-        raise LpsError("lps train needs stage=pretrain|policy|finetune|value|all")
+        raise LpsError("lps train needs stage=pretrain|policy|select|finetune|value|all")
     cfg = load_config(manifest, kv)
     with replace_changed_runs() if force else contextlib.nullcontext():
         for run_dir in run_stage(stage, cfg):
@@ -71,17 +71,19 @@ def eval_cmd(
     args: list[str] = typer.Argument(
         None,
         help="manifest=PATH, then key=value overrides (e.g. eval.methods=bc,lps eval.episodes=50 "
-        "eval.seeds=0,1,2). The short forms methods=, episodes=, seeds=, num_plans=, workers= set the "
-        "eval.* keys. Finished (method, seed) results are reused; workers=N runs N at a time.",
+        "eval.seeds=0,1,2). The short forms methods=, episodes=, seeds=, num_plans=, workers=, split= set the "
+        "eval.* keys. split=dev (the default) or split=test (frozen episodes, for reported tables only). "
+        "Finished (method, seed) results are reused; workers=N runs N at a time.",
     ),
 ) -> None:
-    """Closed-loop evaluation in robosuite: success rates per method over seeds, a results
-    table, a bar plot and rollout videos in runs/<experiment>/eval/."""
+    """Closed-loop evaluation in robosuite: success rates per method over seeds of the dev (or
+    test) episodes at the task's standard horizon, a results table, a bar plot and rollout
+    videos in runs/<experiment>/eval/."""
     from lpstrain.config import load_config
     from lpstrain.evaluate import evaluate
 
     manifest, rest = split_args(args or [])
-    short = {"methods", "episodes", "seeds", "num_plans", "workers"}
+    short = {"methods", "episodes", "seeds", "num_plans", "workers", "split"}
     kv = [f"eval.{a}" if a.split("=", 1)[0] in short else a for a in rest]
     cfg = load_config(manifest, kv)
     evaluate(cfg)
@@ -97,9 +99,11 @@ def experiment(
     args: list[str] = typer.Argument(None, help="key=value overrides applied to every variant."),
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),
 ) -> None:
-    """Run a grid of variants (train what is missing, reuse finished stages, evaluate) and
-    write one results table to runs/<experiment>/experiment/. A stage is reused only when its
-    settings are unchanged (see `lps train --help`)."""
+    """Run a grid of variants under the evaluation protocol and write one results table to
+    runs/<experiment>/experiment/: build what the store is missing (the manifest's store_recipe),
+    train each (variant, training seed) (finished stages are reused when their settings are
+    unchanged, see `lps train --help`), choose the policy checkpoint on dev episodes, evaluate on
+    the test episodes, and report mean ± std over training seeds with paired statistics against BC."""
     from lpstrain.experiment import run_experiment
     from lpstrain.runs import replace_changed_runs
 
