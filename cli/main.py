@@ -28,6 +28,7 @@ from cli import flow_cmds  # noqa: E402,F401
 from cli import train_cmds  # noqa: E402,F401
 from cli import wm_cmds  # noqa: E402,F401
 from cli import policy_cmds  # noqa: E402,F401
+from cli import lerobot_cmds  # noqa: E402,F401
 
 
 

@@ -72,8 +72,10 @@ def export_robomimic_cmd(
     flip: bool = typer.Option(True, "--flip/--no-flip", help="Write images bottom-up as robosuite renders them (robomimic convention)."),
     model_file: bool = typer.Option(True, "--model-file/--no-model-file", help="Store each demo's MuJoCo XML (needs robosuite; datasets with sim settings only)."),
 ) -> None:
-    """Write a store dataset as a robomimic-layout HDF5 (data/demo_i/obs/*, actions, rewards, dones, states)."""
+    """Write a store dataset as a robomimic-layout HDF5 (data/demo_i/{obs, next_obs, actions, rewards, dones, states}, mask/{train, valid}) that robomimic's SequenceDataset loads with its defaults."""
     from lpsdata.export import export_robomimic
 
     r = export_robomimic(store, dataset, out, overwrite=overwrite, flip=flip, model_file=model_file)
-    typer.echo(f"{out}: {r['demos']} demos, {r['frames']} frames")
+    typer.echo(f"{out}: {r['demos']} demos ({r['train']} train, {r['valid']} valid), {r['frames']} frames")
+    for n in r["notes"]:
+        typer.echo(f"note: {n}")

@@ -32,6 +32,7 @@ Keys, LeRobot <-> store:
                                come from the episode bounds
 task (``task_index``)          the episode's ``language``; the dataset's ``task`` when all
                                episodes share one task
+``next.success`` (if any)      kept as an extra; its last frame is the episode's success
 other numeric features         extras of the same name (1-D or scalar, any numeric dtype)
 =============================  ==============================================================
 
@@ -462,6 +463,8 @@ def read_episode(meta: LeRobotMeta, ep: dict[str, Any], plan: dict[str, Any], sp
     tasks = [meta.tasks.get(int(i), "") for i in dict.fromkeys(task_index.tolist())]
     language = tasks[0] if tasks else (list(ep.get("tasks") or [""])[0])
     success = ep.get("success")
+    if success is None and "next.success" in extras:  # LeRobot's per-frame success flag
+        success = bool(extras["next.success"][-1])
     seed = ep.get("seed")
     info = {"source": "lerobot", "root": str(meta.root.resolve()), "episode_index": e}
     if len(tasks) > 1:

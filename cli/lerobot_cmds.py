@@ -1,0 +1,68 @@
+"""``lps ingest lerobot`` and ``lps export lerobot``: LeRobotDataset v3 directories in and out."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from cli.common import export_app, ingest_app, user_errors
+
+
+@ingest_app.command("lerobot")
+@user_errors
+def ingest_lerobot_cmd(
+    source: str = typer.Argument(..., help="A LeRobotDataset v3 directory, or a hub repo id (lerobot/pusht) already in the local LeRobot cache ($HF_LEROBOT_HOME, default ~/.cache/huggingface/lerobot); nothing is downloaded."),
+    store: Path = typer.Option(..., "--store", "-s", help="Store to write (created when missing)."),
+    dataset: Optional[str] = typer.Option(None, "--dataset", "-d", help="Dataset name inside the store. Default: the LeRobot dataset's directory name."),
+    image_size: Optional[str] = typer.Option(None, "--image-size", help="Stored image size, SIZE or HxW. Default: the existing dataset's, else the videos' own size."),
+    task: Optional[str] = typer.Option(None, "--task", help="Dataset task. Default: the one task all episodes share, else the directory name (each episode keeps its own task as language)."),
+    embodiment: Optional[str] = typer.Option(None, "--embodiment", help="Robot name. Default: robot_type of meta/info.json."),
+    episodes: Optional[str] = typer.Option(None, "--episodes", help="Comma-separated episode indices to ingest. Default: all."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Read a LeRobotDataset v3 (parquet frames + mp4 videos) into a store, one atomic episode at a time; re-running resumes."""
+    from cli.media_cmds import parse_image_size
+    from lpsdata.errors import LpsError
+    from lpsdata.sources.lerobot import LeRobotConfig, ingest_lerobot
+
+    picked = None
+    if episodes:
+        try:
+            picked = [int(x) for x in episodes.split(",") if x.strip()]
+        except ValueError:
+            raise LpsError(f"--episodes {episodes!r}: expected comma-separated integers (e.g. 0,1,5)") from None
+    cfg = LeRobotConfig(image_size=parse_image_size(image_size) if image_size else None, task=task,
+                        embodiment=embodiment, episodes=picked)
+    r = ingest_lerobot(source, store, dataset, cfg, progress=not quiet)
+    lines = [f"{r.dataset}: {r.episodes_added} episode(s) added ({r.frames_added} frames), "
+             f"{r.episodes_existing} already in the store; {r.seconds:.1f} s"]
+    if r.worst_skew_s:
+        lines.append(f"worst video timestamp skew: {r.worst_skew_s * 1000:.2f} ms")
+    lines += [f"note: {n}" for n in r.notes]
+    if r.skipped:
+        lines.append(f"skipped {len(r.skipped)} episode(s):")
+        lines += [f"  {Path(u).name}: {why}" for u, why in r.skipped]
+    typer.echo("\n".join(lines))
+
+
+@export_app.command("lerobot")
+@user_errors
+def export_lerobot_cmd(
+    store: Path = typer.Argument(..., help="Store to read."),
+    dataset: str = typer.Option(..., "--dataset", "-d", help="Dataset to export."),
+    out: Path = typer.Option(..., "--out", "-o", help="Directory to write (must not exist unless --overwrite)."),
+    vcodec: str = typer.Option("av1", "--vcodec", help="Video codec: av1 (libsvtav1, LeRobot's default) or h264 (libx264, for players without AV1)."),
+    crf: int = typer.Option(30, "--crf", help="Constant rate factor of the video encoder (lower: better frames, larger files; LeRobot uses 30)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output directory."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+) -> None:
+    """Write a store dataset as a LeRobotDataset v3 directory (parquet frames, one mp4 per camera, meta/info.json, stats, episodes, tasks)."""
+    from lpsdata.export_lerobot import export_lerobot
+
+    r = export_lerobot(store, dataset, out, vcodec=vcodec, crf=crf, overwrite=overwrite, progress=not quiet)
+    files = sum(r["video_files"].values())
+    typer.echo(f"{out}: {r['episodes']} episodes, {r['frames']} frames, {len(r['video_files'])} camera(s) in {files} video file(s)")
+    for n in r["notes"]:
+        typer.echo(f"note: {n}")
