@@ -154,7 +154,8 @@ def test_export_ingest_round_trip(tmp_path):
     assert r.exit_code == 0, r.output
     with h5py.File(out) as f:
         assert sorted(f["data"].keys()) == ["demo_0", "demo_1"]
-        assert set(f["data/demo_0"].keys()) == {"obs", "actions", "rewards", "dones", "states"}
+        assert set(f["data/demo_0"].keys()) == {"obs", "next_obs", "actions", "rewards", "dones", "states"}
+        assert sorted(f["mask"].keys()) == ["train", "valid"]
         assert f["data/demo_0/obs/agentview_image"].shape == (7, 16, 16, 3)
         assert json.loads(f["data"].attrs["env_args"])["env_name"] == "Lift"
     r = runner.invoke(app, ["export", "robomimic", str(src), "--dataset", "exp", "--out", str(out), "--no-model-file"])
