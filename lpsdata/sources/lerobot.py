@@ -48,7 +48,7 @@ import math
 import os
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -318,13 +318,13 @@ class LeRobotConfig:
     """Default: ``robot_type`` of info.json (``unknown`` when it has none)."""
     episodes: list[int] | None = None
     """Episode indices to ingest; default: all."""
-    notes: list[str] = field(default_factory=list)
 
 
 def _features_plan(meta: LeRobotMeta) -> dict[str, Any]:
     """Which feature becomes which store array; an error names the feature that cannot."""
     where = meta.root / INFO_PATH
-    plan: dict[str, Any] = {"cameras": {}, "extras": {}, "action": None, "state": None, "reward": None, "done": None}
+    plan: dict[str, Any] = {"cameras": {}, "extras": {}, "action": None, "state": None, "reward": None, "done": None,
+                            "notes": []}
     for key, ft in meta.features.items():
         dtype, shape = ft.get("dtype"), [int(s) for s in ft.get("shape", [])]
         if dtype in ("video", "image"):
@@ -334,9 +334,6 @@ def _features_plan(meta: LeRobotMeta) -> dict[str, Any]:
             plan["cameras"][key] = cam
         elif key in DEFAULT_FEATURES:
             continue
-        elif dtype in ("string",):
-            meta_note = f"feature {key!r} (string) is not stored"
-            plan.setdefault("notes", []).append(meta_note)
         elif key == "action":
             plan["action"] = key
         elif key == STATE_KEY:
@@ -347,7 +344,7 @@ def _features_plan(meta: LeRobotMeta) -> dict[str, Any]:
             plan["done"] = key
         else:
             if len(shape) > 1 or dtype not in ("float32", "float64", "int64", "int32", "int16", "int8", "uint8", "bool"):
-                plan.setdefault("notes", []).append(f"feature {key!r} ({dtype} {shape}) is not stored")
+                plan["notes"].append(f"feature {key!r} ({dtype} {shape}) is not stored")
                 continue
             name = check_name("extra array", key)
             plan["extras"][key] = {"shape": [] if shape in ([], [1]) else shape, "dtype": dtype, "name": name}
@@ -537,5 +534,5 @@ def ingest_lerobot(
     finally:
         bar.close()
     report.episodes_existing += existing
-    report.notes = list(plan.get("notes", [])) + report.notes
+    report.notes = plan["notes"] + report.notes
     return report
