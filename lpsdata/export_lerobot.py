@@ -160,8 +160,7 @@ class VideoFiles:
 
         with av.open(str(self.root / VIDEO_PATH.format(video_key=self.key, chunk_index=0, file_index=0))) as c:
             s = c.streams.video[0]
-            return {"video.height": s.height, "video.width": s.width, "video.codec": s.codec_context.codec.canonical_name
-                    if hasattr(s.codec_context.codec, "canonical_name") else s.codec_context.name,
+            return {"video.height": s.height, "video.width": s.width, "video.codec": s.codec_context.codec.canonical_name,
                     "video.pix_fmt": s.pix_fmt, "video.is_depth_map": False, "video.fps": _json_fps(float(self.rate)),
                     "video.channels": 3, "has_audio": len(c.streams.audio) > 0}
 
@@ -238,8 +237,11 @@ def export_lerobot(
     crf: int = DEFAULT_CRF,
     overwrite: bool = False,
     progress: bool = False,
+    data_file_mb: float = DATA_FILE_MB,
+    video_file_mb: float = VIDEO_FILE_MB,
 ) -> dict[str, Any]:
     """Write dataset ``dataset`` of the store as a LeRobotDataset v3 directory at ``out``.
+    ``data_file_mb`` / ``video_file_mb``: where files roll over (LeRobot's defaults).
 
     Returns ``{"episodes", "frames", "out", "video_files", "notes"}``."""
     from tqdm import tqdm
@@ -310,8 +312,8 @@ def export_lerobot(
         lowdim_all: dict[str, list[np.ndarray]] = {}
         hist_all = {cam: np.zeros((3, 256), np.int64) for cam in spec.cameras}
         try:
-            data = _ParquetFiles(tmp, DATA_PATH, DATA_FILE_MB)
-            videos = {cam: VideoFiles(tmp, IMAGES_PREFIX + cam, fps, (h, w), vcodec, crf, VIDEO_FILE_MB) for cam in spec.cameras}
+            data = _ParquetFiles(tmp, DATA_PATH, data_file_mb)
+            videos = {cam: VideoFiles(tmp, IMAGES_PREFIX + cam, fps, (h, w), vcodec, crf, video_file_mb) for cam in spec.cameras}
             try:
                 for e in tqdm(range(E), desc=f"export {dataset}", unit="ep", disable=not progress):
                     ep = ds.episode(e)
@@ -384,8 +386,8 @@ def export_lerobot(
                 "total_frames": frames_total,
                 "total_tasks": len(tasks),
                 "chunks_size": CHUNKS_SIZE,
-                "data_files_size_in_mb": DATA_FILE_MB,
-                "video_files_size_in_mb": VIDEO_FILE_MB,
+                "data_files_size_in_mb": data_file_mb,
+                "video_files_size_in_mb": video_file_mb,
                 "fps": _json_fps(fps),
                 "splits": {"train": f"0:{E}"},
                 "data_path": DATA_PATH,

@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 from cli.main import app
 from lpsdata.errors import LpsError
 from lpsdata.export_lerobot import export_lerobot
-from lpsdata.sources.lerobot import ingest_lerobot, read_tasks
+from lpsdata.sources.lerobot import ingest_lerobot, next_file, read_tasks
 from lpsdata.store import Store
 from tests.factories import make_episode, make_spec
 from tests.lerobot_factories import psnr, write_lerobot_v3
@@ -152,13 +152,19 @@ def test_round_trip_exact_low_dim_and_frames_within_codec_error(exported, tmp_pa
     assert (again.episodes_added, again.episodes_existing) == (0, 3)
 
 
-def test_h264_export_and_resumed_ingest(tmp_path):
+def test_h264_export_file_rollover_and_resumed_ingest(tmp_path):
     src = make_source(tmp_path / "src.zarr")
     out = tmp_path / "h264"
-    r = export_lerobot(src, "ds", out, vcodec="h264")
-    assert r["video_files"] == {"agentview": 1, "wrist": 1}
+    # tiny file limits: every episode rolls over to the next data and video file
+    r = export_lerobot(src, "ds", out, vcodec="h264", data_file_mb=1e-4, video_file_mb=1e-4)
+    assert r["video_files"] == {"agentview": 3, "wrist": 3}
+    assert sorted(p.name for p in (out / "data/chunk-000").iterdir()) == ["file-000.parquet", "file-001.parquet", "file-002.parquet"]
+    eps = pl.read_parquet(out / "meta/episodes/chunk-000/file-000.parquet")
+    assert eps["data/file_index"].to_list() == [0, 1, 2] and eps["videos/observation.images.wrist/file_index"].to_list() == [0, 1, 2]
+    assert eps["videos/observation.images.wrist/from_timestamp"].to_list() == [0.0, 0.0, 0.0]
     info = json.loads((out / "meta/info.json").read_text())
     assert info["features"]["observation.images.agentview"]["info"]["video.codec"] == "h264"
+    assert next_file(0, 5) == (0, 6) and next_file(2, 999) == (3, 0)  # 1000 files per chunk
     back = tmp_path / "back.zarr"
     from lpsdata.sources.lerobot import LeRobotConfig
 
@@ -262,3 +268,23 @@ def test_errors_name_the_file_and_write_nothing(tmp_path, exported):
     with pytest.raises(LpsError, match="15x15 images: yuv420p video needs an even height and width"):
         export_lerobot(odd, "odd", tmp_path / "o")
     assert not (tmp_path / "o").exists() and not list(tmp_path.glob(".o.tmp-*"))
+
+
+def test_action_free_video_dataset_round_trips(tmp_path):
+    spec = make_spec("play", cameras=("video",), image_size=(32, 32), action_dim=None, embodiment="human", source="video")
+    src = tmp_path / "s.zarr"
+    with Store.open(src, mode="a", create=True) as s:
+        ds = s.create_dataset(spec)
+        for i in range(2):
+            ds.append_episode(make_episode(spec, 8, index=i, success=None))
+    out = tmp_path / "play"
+    export_lerobot(src, "play", out)
+    info = json.loads((out / "meta/info.json").read_text())
+    assert "action" not in info["features"] and "observation.state" not in info["features"]
+    r = ingest_lerobot(out, tmp_path / "b.zarr", "play")
+    assert r.frames_added == 16
+    with Store.open(src) as a, Store.open(tmp_path / "b.zarr") as b:
+        B = b["play"]
+        assert B.spec.action_space is None and B.spec.embodiment == "human" and not B.has("action")
+        assert B.episode_meta(0)["success"] is None
+        assert psnr(a["play"].read("image_video"), B.read("image_video")) > 30.0
