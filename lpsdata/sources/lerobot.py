@@ -516,6 +516,8 @@ def ingest_lerobot(
     sid = f"lerobot:{root.resolve()}:"
     todo = [ep for ep in episodes if f"{sid}{int(ep['episode_index'])}" not in stored]
     existing = len(episodes) - len(todo)
+    # the media sources' per-file loop, run over episodes: each unit is one episode, named
+    # <root>/episode_NNNNNN in the report's messages
     by_unit = {root / f"episode_{int(ep['episode_index']):06d}": ep for ep in todo}
     data_files = _DataFiles()
     bar = tqdm(total=len(todo), desc=f"ingest {root.name}", unit="ep", disable=not progress)
