@@ -251,6 +251,10 @@ def export_lerobot(
     out = Path(out)
     if vcodec not in VCODECS:
         raise LpsError(f"--vcodec {vcodec!r}: expected one of {', '.join(VCODECS)}")
+    import av
+
+    if VCODECS[vcodec][0] not in av.codecs_available:
+        raise LpsError(f"--vcodec {vcodec}: this PyAV ({av.__version__}) has no {VCODECS[vcodec][0]} encoder; try --vcodec h264")
     if not 0 <= int(crf) <= 63:
         raise LpsError(f"--crf {crf}: expected 0..63")
     if out.exists() and not overwrite:
