@@ -2,6 +2,7 @@
 LeRobot's own dataset code both ways (not a test: LeRobot does not install beside the
 project's torch; benchmarks/lerobot_side.py says how its venv is made).
 
+    lps collect robosuite --store lift.zarr --episodes 3 --seed 0 -q    # 84x84, two cameras
     python benchmarks/lerobot_interop.py --store lift.zarr --dataset Lift_Panda \
         [--lerobot-python /path/to/lerobot-venv/bin/python]
 
