@@ -1,8 +1,13 @@
 """The LeRobot half of benchmarks/lerobot_interop.py: runs in a separate venv that has LeRobot's
-own dataset code (``lerobot-dataset`` 0.4.4, installed ``--no-deps``, with ``datasets`` < 4.2,
-``huggingface-hub`` < 0.36, ``pandas``, ``jsonlines``, ``deepdiff`` and numpy 2.2) beside the
-project's torch. It cannot be the project's venv: see the module docstring of
-tests/lpsdata/test_lerobot.py.
+own dataset code beside the project's torch and PyAV. It cannot be the project's venv (see the
+module docstring of tests/lpsdata/test_lerobot.py). Made with::
+
+    python -m venv /tmp/lrvenv
+    echo "$PROJECT_VENV/lib/python3.11/site-packages" > /tmp/lrvenv/lib/python3.11/site-packages/zz_project.pth
+    /tmp/lrvenv/bin/pip install "datasets>=4.0,<4.2" "huggingface-hub<0.36" pandas jsonlines deepdiff "numpy>=2,<2.3"
+    /tmp/lrvenv/bin/pip install --no-deps lerobot-dataset==0.4.4
+
+(numpy 2.4 breaks LeRobot's writer: ``datasets`` calls ``float()`` on its (1,) arrays.)
 
 torchvision does not import beside torch 2.13 CPU and torchcodec is absent, so the torchvision
 import is stubbed and LeRobot's ``decode_video_frames`` is replaced by a PyAV decoder with the
