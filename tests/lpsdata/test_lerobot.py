@@ -4,8 +4,9 @@ hub ids through the local cache, and the errors.
 
 LeRobot's own reader is not used here: ``lerobot`` 0.4.4 (the newest for Python 3.11) needs
 torch < 2.11, and ``lerobot-dataset`` 0.4.4 imports torchvision at module level (which does not
-import beside torch 2.13 CPU), needs ``datasets`` with numpy >= 2 (the project pins numpy < 2 for
-robosuite) and pins av < 16, packaging < 26 and opencv-python-headless. The files are checked
+import beside torch 2.13 CPU), decodes video only through torchcodec or torchvision, and pins
+av < 16, packaging < 26 and opencv-python-headless (robosuite needs opencv-python, and both
+wheels own ``cv2``). The files are checked
 against LeRobot's documented layout here; benchmarks/lerobot_interop.py runs LeRobot's own
 reader and writer against lps in a separate venv."""
 
