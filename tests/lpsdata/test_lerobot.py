@@ -6,9 +6,9 @@ LeRobot's own reader is not used here: ``lerobot`` 0.4.4 (the newest for Python 
 torch < 2.11, and ``lerobot-dataset`` 0.4.4 imports torchvision at module level (which does not
 import beside torch 2.13 CPU), decodes video only through torchcodec or torchvision, and pins
 av < 16, packaging < 26 and opencv-python-headless (robosuite needs opencv-python, and both
-wheels own ``cv2``). The files are checked
-against LeRobot's documented layout here; benchmarks/lerobot_interop.py runs LeRobot's own
-reader and writer against lps in a separate venv."""
+wheels own ``cv2``). The files are checked against LeRobot's documented layout here;
+benchmarks/lerobot_interop.py runs LeRobot's own reader and writer against lps in a separate
+venv."""
 
 from __future__ import annotations
 
