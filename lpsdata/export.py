@@ -134,6 +134,11 @@ def export_robomimic(
 
                 env = make_env_from_dataset(spec, cameras=())
                 xml = env.raw.sim.model.get_xml() if model_file else None
+                sdim = 1 + env.raw.sim.model.nq + env.raw.sim.model.nv
+                if object_from == "state" and int(spec.extras["state"]["shape"][0]) != sdim:
+                    object_from = None  # recorded with another robosuite/model: states do not load
+                    notes.append(f"no 'object' observation: the stored states have {spec.extras['state']['shape'][0]} "
+                                 f"values, {spec.task}/{spec.embodiment} in this robosuite has {sdim}")
             names = (spec.provenance or {}).get("proprio_names") or []
             tmp = out.with_name(out.name + ".tmp")
             out.parent.mkdir(parents=True, exist_ok=True)

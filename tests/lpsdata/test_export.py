@@ -142,3 +142,21 @@ def test_export_without_states_has_no_object_and_says_so(tmp_path):
         assert "object" not in f["data/demo_0/obs"] and set(f["data/demo_0/next_obs"]) == set(f["data/demo_0/obs"])
         assert [x.decode() for x in f["mask/valid"][:]] == ["demo_1"]
     assert not Path(str(out) + ".tmp").exists()
+
+
+@pytest.mark.sim
+def test_states_of_another_model_give_no_object_and_a_note(lift_store, tmp_path):
+    path, _ = lift_store
+    other = tmp_path / "other.zarr"
+    with Store.open(path) as s, Store.open(other, mode="a", create=True) as o:
+        spec = s["lift"].spec
+        spec.extras = {"state": {"shape": [40], "dtype": "float64"}}  # e.g. an older robosuite's states
+        ds = o.create_dataset(spec)
+        for i in range(2):
+            ep = s["lift"].episode(i)
+            ds.append_episode(Episode(
+                source_id=f"o{i}", images={"agentview": ep["image_agentview"]}, action=ep["action"], proprio=ep["proprio"],
+                extras={"state": np.zeros((len(ep["action"]), 40))},
+            ))
+    r = export_robomimic(other, "lift", tmp_path / "o.hdf5", model_file=False)
+    assert r["object"] is False and "stored states have 40 values" in r["notes"][0]
