@@ -3,14 +3,24 @@ happen inside the commands so that ``lps --help`` is instant."""
 
 from __future__ import annotations
 
+import os
+
 import typer
 
 from cli import common
 from cli.common import app, collect_app, export_app, flow_app, ingest_app, wm_app
 
 @app.callback()
-def _root(debug: bool = typer.Option(False, "--debug", help="Show full tracebacks on errors.")) -> None:
+def _root(ctx: typer.Context, debug: bool = typer.Option(False, "--debug", help="Show full tracebacks on errors.")) -> None:
     common.DEBUG["on"] = debug
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and ctx.invoked_subcommand:  # torchrun (torch imported only then)
+        from lpstrain.distributed import refusal
+
+        refused = refusal(ctx.invoked_subcommand)
+        if refused and os.environ.get("RANK", "0") != "0":
+            raise typer.Exit(1)  # rank 0 says why
+        if refused:
+            common.fail(refused)
 
 
 app.add_typer(ingest_app, name="ingest")

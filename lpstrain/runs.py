@@ -5,7 +5,8 @@ A run directory (``runs/<experiment>/<stage>/``)::
 
     config.json                 resolved manifest, written before step 0, never rewritten
     lock                        held (flock) by the process training the run; holds its pid
-    metrics.jsonl               one JSON object per logged step
+    metrics.jsonl               one JSON object per logged step (names: lpstrain.metrics)
+    events.out.tfevents.*       the same rows for TensorBoard (``tensorboard --logdir runs/``)
     checkpoints/<step>/
         model.safetensors       weights of every module, keys "<module>.<param>"
         config.json             the run's config (the checkpoint stands alone)
@@ -49,6 +50,7 @@ from safetensors.torch import load_file, save
 
 from lpsdata.errors import LpsError
 from lpstrain.config import config_differences
+from lpstrain.metrics import MetricsWriter
 
 
 # ---------------------------------------------------------------------------- seeding / device
@@ -284,6 +286,7 @@ class Run:
         self._t0 = time.time()
         self._lock_fd: int | None = None
         self._lock_key = ""
+        self._metrics: MetricsWriter | None = None  # opened by the first log()
         if config is not None:
             self.check_config(config)
 
@@ -373,13 +376,16 @@ class Run:
         tmp.write_text(json.dumps(config, indent=2))
         tmp.replace(self.root / "config.json")
 
-    def log(self, step: int, **metrics: float) -> None:
+    def log(self, step: int, metrics: dict[str, float] | None = None, **more: float) -> None:
+        """One row of metrics (names as in :mod:`lpstrain.metrics`) to ``metrics.jsonl`` and
+        the TensorBoard event file beside it; rank 0 only."""
         if not self.is_main:
             return
-        row = {"step": step, "time": round(time.time() - self._t0, 3)}
-        row.update({k: float(v) for k, v in metrics.items()})
-        with open(self.root / "metrics.jsonl", "a") as f:
-            f.write(json.dumps(row) + "\n")
+        if self._metrics is None:
+            self._metrics = MetricsWriter(self.root, first_step=step)
+        row: dict[str, float] = {"step": step, "time": round(time.time() - self._t0, 3)}
+        row.update({k: float(v) for k, v in {**(metrics or {}), **more}.items()})
+        self._metrics.write(row)
 
     def last_checkpoint(self) -> Path | None:
         last = self.ckpt_dir / "last"
@@ -475,6 +481,9 @@ class Run:
                        "move the run directory away to train again")
 
     def finish(self) -> None:
+        if self._metrics is not None:
+            self._metrics.close()
+            self._metrics = None
         if self.is_main:
             tmp = self.root / "done.tmp"
             tmp.write_text(json.dumps({"finished": time.strftime("%Y-%m-%dT%H:%M:%S")}))

@@ -15,6 +15,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from lpstrain.distributed import Shard, draw_rows
+
 
 def squared_cosine_betas(num_steps: int, max_beta: float = 0.999) -> torch.Tensor:
     """(K,) float64 betas of the squared-cosine schedule."""
@@ -52,12 +54,16 @@ def ddpm_loss(
     x0: torch.Tensor,
     cond: torch.Tensor,
     generator: torch.Generator | None = None,
+    shard: Shard | None = None,
 ) -> torch.Tensor:
-    """Epsilon-prediction loss. x0 (N, T, A) normalized actions, cond (N, C) -> scalar MSE."""
+    """Epsilon-prediction loss. x0 (N, T, A) normalized actions, cond (N, C) -> scalar MSE.
+    Under ``shard`` the rows are a block of a global batch and draw that block's noise."""
     n = x0.shape[0]
     dev = generator.device if generator is not None else x0.device
-    noise = torch.randn(x0.shape, generator=generator, device=dev).to(x0.device, x0.dtype)
-    k = torch.randint(0, schedule.num_steps, (n,), generator=generator, device=dev).to(x0.device)
+    noise = draw_rows(lambda m: torch.randn((m, *x0.shape[1:]), generator=generator, device=dev), n, shard)
+    noise = noise.to(x0.device, x0.dtype)
+    k = draw_rows(lambda m: torch.randint(0, schedule.num_steps, (m,), generator=generator, device=dev), n, shard)
+    k = k.to(x0.device)
     pred = model(schedule.add_noise(x0, noise, k), k, cond)
     return F.mse_loss(pred.float(), noise.float())
 
@@ -71,15 +77,18 @@ def ddim_sample(
     num_inference_steps: int,
     generator: torch.Generator | None = None,
     clip: float = 1.0,
+    shard: Shard | None = None,
 ) -> torch.Tensor:
     """Deterministic DDIM from Gaussian noise. cond (N, C) (or (M, C) for a model that shares
     each row over N / M samples), shape (N, T, A) -> x_0 (N, T, A).
 
     Only the initial noise is random, so a seeded ``generator`` makes samples reproducible and
-    different noise rows give different samples."""
+    different noise rows give different samples (under ``shard``: the rows of this block of a
+    global batch)."""
     dev = cond.device
     gdev = generator.device if generator is not None else dev
-    x = torch.randn(shape, generator=generator, device=gdev).to(dev, cond.dtype)
+    x = draw_rows(lambda m: torch.randn((m, *shape[1:]), generator=generator, device=gdev), shape[0], shard)
+    x = x.to(dev, cond.dtype)
     abar = schedule.alphas_cumprod
     steps = schedule.ddim_timesteps(num_inference_steps)
     ratio = schedule.num_steps // len(steps)

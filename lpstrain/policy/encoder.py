@@ -14,6 +14,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from lpstrain.distributed import Shard, draw_rows
+
 
 def _groups(channels: int) -> int:
     # GroupNorm with ~16 channels per group: batch-size independent (EMA weights and B=1
@@ -85,9 +87,10 @@ class ImageEncoder(nn.Module):
         return self.out(self.pool(self.blocks(self.stem(x))))
 
 
-def crop_images(x: torch.Tensor, size: int, random: bool, generator: torch.Generator | None = None) -> torch.Tensor:
+def crop_images(x: torch.Tensor, size: int, random: bool, generator: torch.Generator | None = None,
+                shard: Shard | None = None) -> torch.Tensor:
     """Square crops of side ``size`` from (N, C, H, W): an independent random offset per image
-    when ``random``, else the centre."""
+    when ``random`` (under ``shard``: the offsets of this block of a global batch), else the centre."""
     n, c, h, w = x.shape
     if size >= h and size >= w:
         return x
@@ -95,8 +98,8 @@ def crop_images(x: torch.Tensor, size: int, random: bool, generator: torch.Gener
         top, left = (h - size) // 2, (w - size) // 2
         return x[:, :, top : top + size, left : left + size]
     dev = generator.device if generator is not None else x.device
-    top = torch.randint(0, h - size + 1, (n,), generator=generator, device=dev).to(x.device)
-    left = torch.randint(0, w - size + 1, (n,), generator=generator, device=dev).to(x.device)
+    top = draw_rows(lambda m: torch.randint(0, h - size + 1, (m,), generator=generator, device=dev), n, shard).to(x.device)
+    left = draw_rows(lambda m: torch.randint(0, w - size + 1, (m,), generator=generator, device=dev), n, shard).to(x.device)
     ar = torch.arange(size, device=x.device)
     rows = (top[:, None] + ar)[:, None, :, None]  # (N, 1, S, 1)
     cols = (left[:, None] + ar)[:, None, None, :]  # (N, 1, 1, S)
@@ -139,14 +142,16 @@ class ObsEncoder(nn.Module):
         self.register_buffer("proprio_scale", scale.float().reshape(proprio_dim), persistent=False)
         self.cond_dim = obs_horizon * (len(self.cameras) * feature_dim + proprio_dim)
 
-    def prepare_images(self, img: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    def prepare_images(self, img: torch.Tensor, generator: torch.Generator | None = None,
+                       shard: Shard | None = None) -> torch.Tensor:
         """uint8 (M, H, W, 3) -> float (M, 3, S, S) in [-1, 1], resized and cropped."""
         x = img.permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
         if x.shape[-2:] != (self.image_size, self.image_size):
             x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear", antialias=True, align_corners=False)
-        return crop_images(x, self.crop_size, random=self.training, generator=generator)
+        return crop_images(x, self.crop_size, random=self.training, generator=generator, shard=shard)
 
-    def forward(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
+    def forward(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None,
+                shard: Shard | None = None) -> torch.Tensor:
         """obs: ``image_<cam>`` uint8 (N, To, H, W, 3) for every camera, ``proprio`` float
         (N, To, P) when ``proprio_dim > 0``. Returns (N, cond_dim)."""
         feats = []
@@ -155,7 +160,7 @@ class ObsEncoder(nn.Module):
             img = obs[f"image_{cam}"]
             assert img.ndim == 5 and img.shape[1] == self.obs_horizon and img.shape[-1] == 3, (cam, tuple(img.shape))
             n, to = img.shape[:2]
-            x = self.prepare_images(img.reshape(n * to, *img.shape[2:]), generator)
+            x = self.prepare_images(img.reshape(n * to, *img.shape[2:]), generator, shard)
             feats.append(self.nets[cam](x).reshape(n, to, -1))
         if self.proprio_dim:
             p = obs["proprio"].float()

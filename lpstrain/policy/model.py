@@ -19,6 +19,7 @@ from torch import nn
 
 from lpsdata.errors import LpsError
 from lpsdata.stats import Normalizer
+from lpstrain.distributed import Shard
 from lpstrain.policy.config import PolicyConfig
 from lpstrain.policy.diffusion import NoiseSchedule, ddim_sample, ddpm_loss
 from lpstrain.policy.encoder import ObsEncoder
@@ -130,36 +131,41 @@ class DiffusionPolicy(nn.Module):
             out[key] = x.to(self.device, non_blocking=True)
         return out
 
-    def encode_obs(self, obs: dict[str, Any], generator: torch.Generator | None = None) -> torch.Tensor:
+    def encode_obs(self, obs: dict[str, Any], generator: torch.Generator | None = None,
+                   shard: Shard | None = None) -> torch.Tensor:
         """Observations (see :meth:`prepare_obs`) -> condition (N, cond_dim). Random crops in
         training mode, centre crops in eval mode."""
-        return self.encoder(self.prepare_obs(obs), generator)
+        return self.encoder(self.prepare_obs(obs), generator, shard)
 
     # ------------------------------------------------------------------ training
-    def compute_loss(self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
-        """DDPM loss of one batch. Expects:
+    def compute_loss(self, batch: dict[str, torch.Tensor], generator: torch.Generator | None = None,
+                     shard: Shard | None = None) -> torch.Tensor:
+        """DDPM loss of one batch (under ``shard``: a block of a global batch, whose crops and
+        noise it draws; see :mod:`lpstrain.distributed`). Expects:
             ``image_<cam>``: uint8 (B, To, H, W, 3) for every camera
             ``proprio``: float (B, To, P) when the policy uses proprioception
             ``action``: float (B, pred_horizon, A) in dataset units
         """
         a = batch["action"]
         assert a.ndim == 3 and a.shape[1:] == (self.pred_horizon, self.action_dim), tuple(a.shape)
-        cond = self.encode_obs(batch, generator)
+        cond = self.encode_obs(batch, generator, shard)
         x0 = self.normalize_action(a.to(self.device).float())
-        return ddpm_loss(self.unet, self.schedule, x0, cond, generator)
+        return ddpm_loss(self.unet, self.schedule, x0, cond, generator, shard)
 
     # ------------------------------------------------------------------ inference
     @torch.no_grad()
-    def sample_from_cond(self, cond: torch.Tensor, num_samples: int = 1, generator: torch.Generator | None = None) -> torch.Tensor:
+    def sample_from_cond(self, cond: torch.Tensor, num_samples: int = 1, generator: torch.Generator | None = None,
+                         shard: Shard | None = None) -> torch.Tensor:
         """cond (N, C) -> (N * num_samples, pred_horizon, A) actions in dataset units; rows
         ``i * B .. (i + 1) * B - 1`` belong to observation ``i``."""
         # each condition row is passed once: the UNet shares it over its num_samples rows
         x = ddim_sample(self.unet, self.schedule, cond, (cond.shape[0] * num_samples, self.pred_horizon, self.action_dim),
-                        self.cfg.inference_steps, generator)
+                        self.cfg.inference_steps, generator, shard=shard)
         return self.unnormalize_action(x)
 
     @torch.no_grad()
-    def sample(self, obs: dict[str, Any], num_samples: int = 1, generator: torch.Generator | None = None) -> torch.Tensor:
+    def sample(self, obs: dict[str, Any], num_samples: int = 1, generator: torch.Generator | None = None,
+               shard: Shard | None = None) -> torch.Tensor:
         """``num_samples`` plans per observation in one batched DDIM loop; the observation is
         encoded once. Returns (N * B, pred_horizon, A) in dataset units ((B, 16, A) for one
         observation); ``plan[:, k]`` is the action for step ``t + k``."""
@@ -169,7 +175,7 @@ class DiffusionPolicy(nn.Module):
         self.eval()
         try:
             cond = self.encode_obs(obs)
-            return self.sample_from_cond(cond, num_samples, generator)
+            return self.sample_from_cond(cond, num_samples, generator, shard)
         finally:
             self.train(was_training)
 

@@ -4,14 +4,14 @@ Per step: a batch of windows (observation frames ``t-1, t``, actions ``a_t .. a_
 DDPM loss with random crops, AdamW (linear warmup, cosine decay), gradient clipping and an EMA
 of the weights (the EMA is what :func:`load_policy` loads). Everything random in step ``k``
 (the batch, the crops, the noise, the diffusion steps) is drawn from ``(seed, k)``, so a
-resumed run continues exactly as an uninterrupted one would.
+resumed run continues exactly as an uninterrupted one would, and under ``torchrun`` N ranks
+(each on its block of the batch, gradients averaged) train as one process does.
 """
 
 from __future__ import annotations
 
 import copy
 import math
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -19,12 +19,13 @@ from typing import Any
 import numpy as np
 import torch
 from torch.utils.data import Dataset as TorchDataset
-from tqdm import tqdm
 
 from lpsdata.errors import LpsError
-from lpsdata.loader import MixtureEntry, WindowDataset, step_loader
+from lpsdata.loader import MixtureEntry, WindowDataset
 from lpsdata.stats import Normalizer, get_stats
 from lpstrain.data import target_entry, target_split
+from lpstrain.distributed import data_parallel, finish, init_distributed, local_device, mean_over_ranks, step_loader
+from lpstrain.metrics import StepTimer, announce, header, progress
 from lpstrain.policy.model import DiffusionPolicy
 from lpstrain.runs import Run, autocast, resolve_device, seed_everything
 
@@ -142,32 +143,37 @@ def build_policy(cfg) -> tuple[DiffusionPolicy, list[int]]:
 
 
 def run_policy(cfg) -> Path:
-    """Train (or resume) the diffusion policy of ``cfg``; returns the run directory."""
+    """Train (or resume) the diffusion policy of ``cfg``; returns the run directory. Under
+    torchrun each rank trains on its block of every batch (see :mod:`lpstrain.distributed`)."""
     pc = cfg.policy
-    run = Run(cfg.run_dir("policy"), config=cfg.to_dict(), stage="policy")
-    if run.done:
-        tqdm.write(f"policy: {run.root} is done; reusing it")
-        return run.root
     device = resolve_device(cfg.device)
+    dist = init_distributed(device)
+    device = local_device(device, dist)
+    run = Run(cfg.run_dir("policy"), is_main=dist.is_main, config=cfg.to_dict(), stage="policy")
+    if run.done:
+        announce(f"policy: {run.root} is done; reusing it", dist.is_main)
+        return run.root
     seed_everything(cfg.seed)
     policy, train_eps = build_policy(cfg)
     policy.to(device).train()
     ema = copy.deepcopy(policy).requires_grad_(False).eval()
     # fused: one kernel for all parameters (10x faster than the per-tensor loop on a CPU)
     opt = torch.optim.AdamW(policy.parameters(), lr=pc.lr, betas=(0.95, 0.999), weight_decay=pc.weight_decay, fused=True)
-    dataset = PolicyWindows([target_entry(cfg)], policy.cameras, policy.uses_proprio, pc.obs_horizon,
+    entry = target_entry(cfg)
+    dataset = PolicyWindows([entry], policy.cameras, policy.uses_proprio, pc.obs_horizon,
                             pc.pred_horizon, pc.action_horizon)
+    dist.local_batch(pc.batch_size, "policy.batch_size")  # before anything is written
     run.start(cfg.to_dict())
     step, _ = run.restore({"model": policy, "ema": ema}, {"adamw": opt})
     ckpt_args = dict(config=cfg.to_dict(), stats=policy.stats_json(), meta=policy.build_meta())
-    loader = step_loader(dataset, pc.batch_size, pc.steps, start_step=step, seed=cfg.seed,
-                         num_workers=cfg.data.num_workers)
+    loader = step_loader(dataset, pc.batch_size, pc.steps, step, cfg.seed, dist, "policy.batch_size", cfg.data.num_workers)
+    loss_fn = data_parallel(policy, device, dist, "compute_loss")
     n_params = sum(p.numel() for p in policy.parameters())
-    tqdm.write(f"policy: {n_params / 1e6:.2f}M parameters, {len(train_eps)} episodes, {len(dataset)} windows, "
-               f"steps {step}..{pc.steps} on {device}")
-    bar = tqdm(total=pc.steps, initial=step, desc="policy", unit="step", dynamic_ncols=True)
+    announce(header("policy", n_params, device, dist.world_size, [entry], step, pc.steps, pc.batch_size,
+                    extra=f"{len(dataset):,} windows"), dist.is_main)
+    bar = progress("policy", pc.steps, step, dist.is_main)
     losses: list[float] = []
-    t_last = time.time()
+    timer = StepTimer()
     saved = step
     for batch in loader:
         lr = lr_at(step, pc)
@@ -175,7 +181,7 @@ def run_policy(cfg) -> Path:
             group["lr"] = lr
         gen = torch.Generator(device=device).manual_seed(step_seed(cfg.seed, step))
         with autocast(device, pc.amp):
-            loss = policy.compute_loss(batch, gen)
+            loss = loss_fn(batch, gen, dist.shard)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         gnorm = torch.nn.utils.clip_grad_norm_(policy.parameters(), pc.grad_clip if pc.grad_clip > 0 else float("inf"))
@@ -183,17 +189,19 @@ def run_policy(cfg) -> Path:
         ema_update(ema, policy, ema_decay_at(step, pc.ema_decay))
         step += 1
         losses.append(float(loss.detach()))
+        timer.tick()
         bar.update(1)
         if step % pc.log_every == 0 or step == pc.steps:
-            dt = (time.time() - t_last) / len(losses)
-            run.log(step, loss=float(np.mean(losses)), lr=lr, grad_norm=float(gnorm), step_time=dt)
-            bar.set_postfix(loss=f"{np.mean(losses):.4f}", s_per_step=f"{dt:.2f}")
-            losses, t_last = [], time.time()
+            row = mean_over_ranks({"train/loss": float(np.mean(losses))}, dist)
+            row.update({"train/lr": lr, "train/grad_norm": float(gnorm), **timer.rates()})
+            run.log(step, row)
+            bar.set_postfix(loss=f"{row['train/loss']:.4f}")
+            losses = []
         if step % pc.ckpt_every == 0 or step == pc.steps:
             run.save(step, {"model": policy, "ema": ema}, {"adamw": opt}, **ckpt_args)
             saved = step
     bar.close()
     if saved != step or run.last_checkpoint() is None:
         run.save(step, {"model": policy, "ema": ema}, {"adamw": opt}, **ckpt_args)
-    run.finish()
+    finish(run, dist)
     return run.root

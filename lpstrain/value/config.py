@@ -30,7 +30,7 @@ class ValueConfig:
     penalty_scale: float = 1.0
     """Multiplies the similarity penalty ``(cos(s, s') - 1) / 2`` (1: Algorithm 1 as published).
     Where a world model's features are all nearly parallel (cosine ~0.99 between the expert and
-    policy branches) the penalty is tiny beside the returns; the training log's ``penalty``
+    policy branches) the penalty is tiny beside the returns; the training log's ``value/penalty``
     shows its size."""
     steps: int = 3000
     """Gradient steps."""

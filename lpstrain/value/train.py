@@ -8,15 +8,16 @@ world model or the policy); :class:`RobustValue` regresses on the λ-returns of 
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import torch
-from tqdm import tqdm
+import torch.nn.functional as F
 
 from lpsdata.errors import LpsError
-from lpsdata.loader import WindowDataset, step_loader
+from lpsdata.loader import WindowDataset
 from lpstrain.data import target_entry
+from lpstrain.distributed import Shard, data_parallel, finish, init_distributed, local_device, mean_over_ranks, step_loader
+from lpstrain.metrics import StepTimer, announce, header, progress
 from lpstrain.runs import Run, resolve_device, seed_everything
 from lpstrain.value.model import RobustValue, value_meta
 
@@ -45,10 +46,11 @@ def policy_obs(batch: dict[str, torch.Tensor], policy, t: int) -> dict[str, torc
 
 
 @torch.no_grad()
-def imagine_branches(wm, policy, normalizer, batch, horizon: int, generator=None):
+def imagine_branches(wm, policy, normalizer, batch, horizon: int, generator=None, shard: Shard | None = None):
     """Features of both branches from the same ``s_t``.
 
-    batch windows of ``CONTEXT + horizon - 1`` frames; frame ``CONTEXT - 1`` is ``t``.
+    batch windows of ``CONTEXT + horizon - 1`` frames; frame ``CONTEXT - 1`` is ``t``; under
+    ``shard`` the batch is a block of a global batch and its plans draw that block's noise.
     Returns (feat (B, H+1, F), feat_policy (B, H+1, F), rewards (B, H))."""
     t = CONTEXT - 1
     dev = wm.device
@@ -59,7 +61,8 @@ def imagine_branches(wm, policy, normalizer, batch, horizon: int, generator=None
     post = wm.observe(img[:, : t + 1], act[:, : t + 1], first[:, : t + 1], sample=False)
     start = {k: v[:, -1] for k, v in post.items()}
     expert_actions = act[:, t : t + horizon]
-    plan = policy.sample({k: v.to(dev) for k, v in policy_obs(batch, policy, t).items()}, num_samples=1, generator=generator)
+    plan = policy.sample({k: v.to(dev) for k, v in policy_obs(batch, policy, t).items()}, num_samples=1, generator=generator,
+                         shard=shard)
     plan = normalizer.normalize(plan[:, :horizon].float()).clamp(-1, 1)
     s_e = wm.imagine(start, expert_actions, sample=False)
     s_p = wm.imagine(start, plan, sample=False)
@@ -71,14 +74,19 @@ def imagine_branches(wm, policy, normalizer, batch, horizon: int, generator=None
 
 
 def run_value(cfg) -> Path:
+    """``lps train stage=value``: Algorithm 1 for ``value.steps`` steps (resumed from the run's
+    last checkpoint). Under torchrun each rank imagines its block of every batch (plans drawn as
+    for the whole batch) and the value's gradients are averaged."""
     from lpstrain.policy.model import load_policy
     from lpstrain.world_model.model import load_world_model
 
     vc = cfg.value
-    run = Run(cfg.run_dir(value_run_name(vc.mode)), config=cfg.to_dict(), stage="value")
+    device = resolve_device(cfg.device)
+    dist = init_distributed(device)
+    device = local_device(device, dist)
+    run = Run(cfg.run_dir(value_run_name(vc.mode)), is_main=dist.is_main, config=cfg.to_dict(), stage="value")
     if run.done:
         return run.root
-    device = resolve_device(cfg.device)
     seed_everything(cfg.seed)
     wm, info = load_world_model(require_done(cfg, "finetune"), device)
     policy = load_policy(require_done(cfg, "policy"), device)
@@ -87,13 +95,15 @@ def run_value(cfg) -> Path:
         raise LpsError("the finetuned world model has no action normalizer")
     if policy.pred_horizon < vc.horizon:
         raise LpsError(f"value.horizon={vc.horizon} is longer than the policy's plans ({policy.pred_horizon})")
+    dist.local_batch(vc.batch_size, "value.batch_size")
     wm.requires_grad_(False)
     policy.requires_grad_(False)
 
     keys = sorted({f"image_{wm.camera}", *[f"image_{c}" for c in policy.cameras], "action", "reward", "is_first"}
                   | ({"proprio"} if policy.uses_proprio else set()))
     window = CONTEXT + vc.horizon - 1
-    dataset = WindowDataset([target_entry(cfg, "train")], keys, window, pad_before=CONTEXT - 1, pad_after=vc.horizon - 1)
+    entry = target_entry(cfg, "train")
+    dataset = WindowDataset([entry], keys, window, pad_before=CONTEXT - 1, pad_after=vc.horizon - 1)
     rv = RobustValue(wm.feature_dim, vc.units, vc.layers, vc.mode, vc.gamma, vc.lam, vc.target_tau, vc.penalty_scale).to(device)
     opt = torch.optim.Adam(rv.value.parameters(), lr=vc.lr, fused=True)
     run.start(cfg.to_dict())
@@ -101,21 +111,26 @@ def run_value(cfg) -> Path:
     meta = value_meta(rv, vc.units, vc.layers, world_model=str(info["checkpoint"]), policy=str(policy.checkpoint), horizon=vc.horizon,
                       context=CONTEXT)
     gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
-    loader = step_loader(dataset, vc.batch_size, vc.steps, start_step, seed=cfg.seed, num_workers=cfg.data.num_workers)
-    bar = tqdm(total=vc.steps, initial=start_step, desc=f"value ({vc.mode})", unit="step", dynamic_ncols=True)
-    t0, step = time.time(), start_step
+    loader = step_loader(dataset, vc.batch_size, vc.steps, start_step, cfg.seed, dist, "value.batch_size", cfg.data.num_workers)
+    loss_fn = data_parallel(rv, device, dist, "loss")
+    announce(header(f"value ({vc.mode})", sum(p.numel() for p in rv.value.parameters()), device, dist.world_size, [entry],
+                    start_step, vc.steps, vc.batch_size, extra=f"horizon {vc.horizon}"), dist.is_main)
+    bar = progress(f"value ({vc.mode})", vc.steps, start_step, dist.is_main)
+    timer = StepTimer()
     for step, batch in enumerate(loader, start=start_step):
         gen.manual_seed(cfg.seed * 100_003 + step)  # the plan of step k depends only on k
-        feat, feat_p, rewards = imagine_branches(wm, policy, normalizer, batch, vc.horizon, generator=gen)
-        loss, metrics = rv.loss(feat, feat_p, rewards)
+        feat, feat_p, rewards = imagine_branches(wm, policy, normalizer, batch, vc.horizon, generator=gen, shard=dist.shard)
+        loss, metrics = loss_fn(feat, feat_p, rewards)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         rv.update_target()
+        timer.tick()
         done = step + 1
         if done % vc.log_every == 0 or done == vc.steps:
-            run.log(done, **metrics, steps_per_s=(done - start_step) / max(time.time() - t0, 1e-9))
-        bar.set_postfix(loss=f"{metrics['loss'].item():.4f}")
+            row = mean_over_ranks(value_metrics(metrics, feat, feat_p), dist)
+            run.log(done, {**row, **timer.rates()})
+            bar.set_postfix(loss=f"{row['train/loss']:.4f}")
         bar.update(1)
         if done % vc.ckpt_every == 0 or done == vc.steps:
             run.save(done, {"value": rv.value, "target": rv.target}, {"value": opt}, config=cfg.to_dict(),
@@ -124,5 +139,17 @@ def run_value(cfg) -> Path:
     if run.last_checkpoint() is None:  # steps already reached before this call
         run.save(vc.steps, {"value": rv.value, "target": rv.target}, {"value": opt}, config=cfg.to_dict(),
                  stats={"action_normalizer": normalizer.to_json()}, meta=meta)
-    run.finish()
+    finish(run, dist)
     return run.root
+
+
+def value_metrics(metrics: dict[str, torch.Tensor], feat: torch.Tensor, feat_p: torch.Tensor) -> dict[str, float]:
+    """A step's metric row (names of :mod:`lpstrain.metrics`): ``train/loss`` and ``value/*``:
+    the mean value and λ-return of each branch, the mean penalty of the policy branch
+    (``r' - r``; absent in ``vanilla``, 0 in ``bootstrap``) and ``value/cos_sim``, the mean
+    cosine similarity of the expert's and the policy's imagined states (the states each step
+    reaches, those the penalty compares; logged in every mode)."""
+    row = {"train/loss": float(metrics["loss"])}
+    row.update({f"value/{k}": float(v) for k, v in metrics.items() if k != "loss"})
+    row["value/cos_sim"] = float(F.cosine_similarity(feat[:, 1:], feat_p[:, 1:], dim=-1).mean())
+    return row

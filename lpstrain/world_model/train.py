@@ -5,8 +5,9 @@ Both stages share one explicit loop (:func:`train_loop`): the batch of step ``k`
 :class:`lpsdata.loader.StepBatchSampler` and the latent sampling noise from the torch RNG seeded by
 ``(seed, rank, k)``, so a run resumed from ``checkpoints/last`` (weights, Adam state, RNG)
 reproduces the uninterrupted run step for step. Under ``torchrun --nproc_per_node N`` the model
-is wrapped in DistributedDataParallel, each rank draws its own windows of the mixture
-(``rank`` in the batch seed) and rank 0 alone writes metrics and checkpoints. With ``amp``
+is wrapped in DistributedDataParallel, each rank trains on its block of the step's global batch
+(see :mod:`lpstrain.distributed`; the latent noise is the rank's own) and rank 0 alone writes
+metrics and checkpoints. With ``amp``
 the forward pass runs under bfloat16 autocast on CUDA and on CPUs with native bf16 kernels.
 
 Checkpoints (``runs/<exp>/<stage>/checkpoints/<step>/``) hold the modules ``encoder``, ``rssm``,
@@ -18,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -27,12 +27,13 @@ import numpy as np
 import torch
 
 from lpsdata.errors import LpsError
-from lpsdata.loader import StepBatchSampler, WindowDataset, collate
+from lpsdata.loader import WindowDataset, collate
 from lpsdata.schema import flow_key, image_key
 from lpsdata.stats import Normalizer, get_stats
 from lpsdata.store import Store
 from lpstrain.data import pretrain_entries, target_entry, target_split
-from lpstrain.distributed import DistInfo, barrier, cleanup, init_distributed, local_device
+from lpstrain.distributed import DistInfo, data_parallel, finish, init_distributed, local_device, step_loader
+from lpstrain.metrics import StepTimer, announce, header, progress
 from lpstrain.runs import Run, find_checkpoint, load_weights, read_checkpoint_json, resolve_device, seed_everything
 from lpstrain.world_model.config import TrainLoopConfig, WorldModelConfig
 from lpstrain.world_model.model import CORE_MODULES, WorldModel, resize_flow, resize_images, world_model_meta
@@ -214,8 +215,9 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
     device = local_device(device, dist)
     run = Run(cfg.run_dir(stage), is_main=dist.is_main, config=cfg.to_dict(), stage=stage)
     if run.done:
-        cleanup(dist)
+        announce(f"{stage}: {run.root} is done; reusing it", dist.is_main)
         return run.root
+    dist.local_batch(tc.batch_size, f"{stage}.batch_size")  # before anything is written
     run.start(cfg.to_dict())
     model.to(device)
     modules = model.named_modules_for_checkpoint()
@@ -225,13 +227,9 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
         # every pretrained module but the flow encoder; the action input is now the robot's
         load_weights(init / "model.safetensors", {k: modules[k] for k in CORE_MODULES})
     meta = world_model_meta(model, stage, **data.meta)
-    net: torch.nn.Module = model
-    if dist.enabled:
-        from torch.nn.parallel import DistributedDataParallel as DDP
-
-        net = DDP(model, device_ids=[device.index] if device.type == "cuda" else None)
+    net = data_parallel(model, device, dist)
     loader = make_loader(data.dataset, model.image_size, tc.batch_size, tc.steps, start_step, cfg.seed,
-                         dist.rank, cfg.data.num_workers)
+                         dist, cfg.data.num_workers, f"{stage}.batch_size")
     use_amp = tc.amp and amp_supported(device)
 
     def checkpoint(step: int) -> None:
@@ -239,11 +237,12 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
         if path is not None and tc.keep_checkpoints > 0:
             prune_checkpoints(run.ckpt_dir, tc.keep_checkpoints, keep=path)
 
-    from tqdm import tqdm
-
-    bar = tqdm(total=tc.steps, initial=start_step, desc=stage, disable=not dist.is_main, dynamic_ncols=True)
+    n_params = sum(p.numel() for p in model.parameters())
+    announce(header(stage, n_params, device, dist.world_size, data.dataset.entries, start_step, tc.steps, tc.batch_size,
+                    extra=f"action {data.meta['action_source']}"), dist.is_main)
+    bar = progress(stage, tc.steps, start_step, dist.is_main)
     step = start_step
-    t_last, steps_since = time.perf_counter(), 0
+    timer = StepTimer()
     model.train()
     try:
         for raw in loader:
@@ -259,24 +258,20 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
             grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
             opt.step()
             step += 1
-            steps_since += 1
+            timer.tick()
             if step % tc.log_every == 0 or step == tc.steps:
-                now = time.perf_counter()
-                sps = steps_since / max(now - t_last, 1e-9)
-                t_last, steps_since = now, 0
-                row = {k: float(v) for k, v in metrics.items()}
-                run.log(step, **row, grad_norm=float(grad_norm), steps_per_s=sps)
-                bar.set_postfix({k: f"{row[k]:.3g}" for k in ("loss", "image", "reward", "dyn")} | {"it/s": f"{sps:.2f}"})
+                row = {f"train/{k}": float(v) for k, v in metrics.items()}
+                row["train/grad_norm"] = float(grad_norm)
+                run.log(step, {**row, **timer.rates()})
+                bar.set_postfix({k: f"{row[f'train/{k}']:.3g}" for k in ("loss", "image", "reward", "dyn")})
             bar.update(1)
             if step % tc.ckpt_every == 0 and step < tc.steps:
                 checkpoint(step)
         if start_step < tc.steps or run.last_checkpoint() is None:
             checkpoint(step)
-        barrier(dist)
-        run.finish()
     finally:
         bar.close()
-        cleanup(dist)
+    finish(run, dist)
     return run.root
 
 
@@ -298,16 +293,12 @@ class ResizeCollate:
 
 
 def make_loader(dataset: WindowDataset, size: int, batch_size: int, steps: int, start_step: int, seed: int,
-                rank: int, num_workers: int) -> torch.utils.data.DataLoader:
-    """Batches of steps ``start_step .. steps-1``; the batch of step k depends only on
-    (seed, rank, k). Mixtures of several image sizes are resized while collating."""
+                dist: DistInfo, num_workers: int, key: str) -> torch.utils.data.DataLoader:
+    """This rank's part of the batches of steps ``start_step .. steps-1``; the batch of step k
+    depends only on (seed, k). Mixtures of several image sizes are resized while collating."""
     sizes = {tuple(spec.image_size) for spec in dataset.specs}
     fn = ResizeCollate(size) if len(sizes) > 1 else collate
-    sampler = StepBatchSampler(dataset, batch_size, steps, start_step=start_step, seed=seed, rank=rank)
-    return torch.utils.data.DataLoader(
-        dataset, batch_sampler=sampler, num_workers=num_workers, collate_fn=fn,
-        prefetch_factor=4 if num_workers > 0 else None,
-    )
+    return step_loader(dataset, batch_size, steps, start_step, seed, dist, key, num_workers, collate_fn=fn)
 
 
 def prune_checkpoints(ckpt_dir: Path, keep_last: int, keep: Path) -> None:

@@ -199,7 +199,7 @@ def test_train_stage_checkpoints_and_resume_reproduces_next_step_loss(store, tmp
     rows2 = [json.loads(x) for x in (resumed_dir / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows2] == [1, 2, 3, 4]
     for r1, r2 in zip(rows, rows2):
-        assert r1["loss"] == pytest.approx(r2["loss"], rel=1e-5), (r1, r2)
+        assert r1["train/loss"] == pytest.approx(r2["train/loss"], rel=1e-5), (r1, r2)
 
     policy = load_policy(straight)
     assert isinstance(policy, DiffusionPolicy) and not policy.training

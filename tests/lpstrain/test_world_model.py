@@ -124,7 +124,7 @@ def test_pretrain_finetune_transfer(store, tmp_path):
     pre = run_pretrain(cfg)
     assert sorted(p.name for p in (pre / "checkpoints").iterdir()) == [f"{cfg.pretrain.steps:08d}", "last"]
     rows = [json.loads(line) for line in (pre / "metrics.jsonl").read_text().splitlines()]
-    assert len(rows) == cfg.pretrain.steps and all(torch.isfinite(torch.tensor(r["loss"])) for r in rows)
+    assert len(rows) == cfg.pretrain.steps and all(torch.isfinite(torch.tensor(r["train/loss"])) for r in rows)
     assert (pre / "done").is_file() and (pre / "checkpoints" / "last").is_symlink()
     pre_w = load_file(str(pre / "checkpoints" / "last" / "model.safetensors"))
     assert any(k.startswith("flow_encoder.") for k in pre_w)
@@ -145,7 +145,7 @@ def test_pretrain_finetune_transfer(store, tmp_path):
     # a real finetune run trains from the pretrained weights on robot actions
     ft2 = run_finetune(load_config(manifest, ["finetune.steps=3", "name=xfer2", f"finetune.pretrained_run={pre}"]))
     rows = [json.loads(line) for line in (ft2 / "metrics.jsonl").read_text().splitlines()]
-    assert [r["step"] for r in rows] == [1, 2, 3] and all(r["loss"] == r["loss"] for r in rows)
+    assert [r["step"] for r in rows] == [1, 2, 3] and all(r["train/loss"] == r["train/loss"] for r in rows)
     w2 = load_file(str(ft2 / "checkpoints" / "last" / "model.safetensors"))
     assert not torch.equal(w2["rssm.gru.linear.weight"], pre_w["rssm.gru.linear.weight"])
 
@@ -186,7 +186,7 @@ def test_resume_matches_uninterrupted_run(store, tmp_path):
     b = [json.loads(x) for x in (part / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in b] == [1, 2, 3, 4, 5]
     for ra, rb in zip(a, b):
-        assert ra["loss"] == pytest.approx(rb["loss"], rel=1e-6), ra["step"]
+        assert ra["train/loss"] == pytest.approx(rb["train/loss"], rel=1e-6), ra["step"]
     wa = load_file(str(full / "checkpoints" / "last" / "model.safetensors"))
     wb = load_file(str(part / "checkpoints" / "last" / "model.safetensors"))
     for k in wa:
