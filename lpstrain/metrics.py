@@ -33,7 +33,8 @@ class MetricsWriter:
 
     The first row a process writes starts at step ``s``: rows of an earlier, interrupted
     process at steps ``>= s`` (logged after its last checkpoint) are dropped from the jsonl and
-    purged from TensorBoard, so a resumed run's metrics read like an uninterrupted run's."""
+    purged from TensorBoard, so a resumed run's metrics read like an uninterrupted run's (a
+    row torn by the kill is dropped too)."""
 
     def __init__(self, root: Path, first_step: int):
         # imported here: it costs ~0.4 s, and most importers of lpstrain.runs never log
@@ -41,8 +42,8 @@ class MetricsWriter:
 
         self.path = Path(root) / "metrics.jsonl"
         if self.path.is_file():
-            rows = [line for line in self.path.read_text().splitlines() if line.strip()]
-            kept = [line for line in rows if json.loads(line)["step"] < first_step]
+            rows = self.path.read_text().splitlines()
+            kept = [line for line in rows if _step(line) < first_step]
             if len(kept) != len(rows):
                 tmp = self.path.with_suffix(".jsonl.tmp")
                 tmp.write_text("".join(line + "\n" for line in kept))
@@ -60,6 +61,14 @@ class MetricsWriter:
 
     def close(self) -> None:
         self.tb.close()
+
+
+def _step(line: str) -> float:
+    """The step of a jsonl row; a row torn by a kill counts as after every step (dropped)."""
+    try:
+        return json.loads(line)["step"]
+    except (json.JSONDecodeError, KeyError, TypeError):
+        return float("inf")
 
 
 class StepTimer:
@@ -97,7 +106,8 @@ def header(stage: str, params: int, device, ranks: int, entries: Sequence[Mixtur
     """The line every stage prints before its first step."""
     dev = f"{device}" + (f" x {ranks} ranks" if ranks > 1 else "")
     batch = f"batch {batch_size}" + (f" ({batch_size // ranks} per rank)" if ranks > 1 else "")
-    line = (f"{stage}: {params / 1e6:.2f}M parameters | {dev} | data {describe_data(entries)} | "
+    count = f"{params / 1e6:.2f}M" if params >= 1e6 else f"{params / 1e3:.1f}k"
+    line = (f"{stage}: {count} parameters | {dev} | data {describe_data(entries)} | "
             f"steps {start_step}..{steps} | {batch}")
     return line + (f" | {extra}" if extra else "")
 
