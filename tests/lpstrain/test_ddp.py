@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 from safetensors.torch import load_file
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from typer.testing import CliRunner
 
 from lpstrain.config import load_config
@@ -118,11 +119,15 @@ def test_a_rank_dying_mid_stage_leaves_no_done_and_the_run_resumes(two_ranks):
     assert not (run / "done").exists()
     # rank 0 finished step 3 (it needed rank 1's gradients of step 3), so its step-2 checkpoint is whole
     assert (run / "checkpoints" / "last").resolve().name == "00000002"
-    again = torchrun(tmp, *args)
-    assert again.returncode == 0, again.stderr[-3000:]
+    # resumed in one process: the batches of a step do not depend on the number of ranks
+    torch.set_num_threads(1)
+    assert run_policy(load_config(manifest, [*ARGS, "name=crash", "policy.steps=6"])) == run
     assert (run / "done").is_file()
     assert [r["step"] for r in rows(run)] == [1, 2, 3, 4, 5, 6]  # rows after step 2 of the dead run dropped
-    assert len(list(run.glob("events.out.tfevents.*"))) == 2  # one per run; TensorBoard purges steps >= 3 of the first
+    assert len(list(run.glob("events.out.tfevents.*"))) == 2  # one per process
+    ea = EventAccumulator(str(run))
+    ea.Reload()  # TensorBoard purges the dead run's steps >= 3: each step once
+    assert [e.step for e in ea.Scalars("train/loss")] == [1, 2, 3, 4, 5, 6]
 
 
 @pytest.mark.parametrize("argv", [["eval", "manifest=m.yaml"], ["experiment", "m.yaml"],
