@@ -32,7 +32,7 @@ from lpsdata.schema import flow_key, image_key
 from lpsdata.stats import Normalizer, get_stats
 from lpsdata.store import Store
 from lpstrain.data import pretrain_entries, target_entry, target_split
-from lpstrain.distributed import DistInfo, data_parallel, finish, init_distributed, local_device, step_loader
+from lpstrain.distributed import DistInfo, data_parallel, finish, init_distributed, local_device, mean_over_ranks, step_loader
 from lpstrain.metrics import StepTimer, announce, header, progress
 from lpstrain.runs import Run, find_checkpoint, load_weights, read_checkpoint_json, resolve_device, seed_everything
 from lpstrain.world_model.config import TrainLoopConfig, WorldModelConfig
@@ -260,7 +260,7 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
             step += 1
             timer.tick()
             if step % tc.log_every == 0 or step == tc.steps:
-                row = {f"train/{k}": float(v) for k, v in metrics.items()}
+                row = mean_over_ranks({f"train/{k}": float(v) for k, v in metrics.items()}, dist)
                 row["train/grad_norm"] = float(grad_norm)
                 run.log(step, {**row, **timer.rates()})
                 bar.set_postfix({k: f"{row[f'train/{k}']:.3g}" for k in ("loss", "image", "reward", "dyn")})
