@@ -2,7 +2,9 @@
 
 Each stage is a function ``run(cfg: ExperimentConfig) -> Path`` (its run directory) in its own
 module; they are imported by name so that ``lps train stage=policy`` does not import the
-world model.
+world model. Under ``torchrun`` every rank runs the same stages in the same order, each one
+distributed (:mod:`lpstrain.distributed`); a stage starts after the previous one's ``done``
+exists on every rank.
 """
 
 from __future__ import annotations

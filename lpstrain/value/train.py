@@ -86,6 +86,7 @@ def run_value(cfg) -> Path:
     device = local_device(device, dist)
     run = Run(cfg.run_dir(value_run_name(vc.mode)), is_main=dist.is_main, config=cfg.to_dict(), stage="value")
     if run.done:
+        announce(f"value ({vc.mode}): {run.root} is done; reusing it", dist.is_main)
         return run.root
     seed_everything(cfg.seed)
     wm, info = load_world_model(require_done(cfg, "finetune"), device)
