@@ -154,7 +154,7 @@ def run_policy(cfg) -> Path:
         announce(f"policy: {run.root} is done; reusing it", dist.is_main)
         return run.root
     seed_everything(cfg.seed)
-    policy, train_eps = build_policy(cfg)
+    policy, _ = build_policy(cfg)
     policy.to(device).train()
     ema = copy.deepcopy(policy).requires_grad_(False).eval()
     # fused: one kernel for all parameters (10x faster than the per-tensor loop on a CPU)
