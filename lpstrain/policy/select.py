@@ -46,7 +46,7 @@ def kept_checkpoints(run_dir: Path) -> list[tuple[int, Path]]:
 
 def train_loss_at(metrics: list[dict[str, Any]], start: int, stop: int) -> float | None:
     """Mean logged training loss of the rows with ``start < step <= stop``."""
-    vals = [m["loss"] for m in metrics if "loss" in m and start < m["step"] <= stop]
+    vals = [m["train/loss"] for m in metrics if "train/loss" in m and start < m["step"] <= stop]
     return float(np.mean(vals)) if vals else None
 
 
@@ -189,7 +189,7 @@ def run_select(cfg) -> Path:
     curve = {"run": str(run_dir), "split": "dev", "episodes": pc.select_episodes, "max_steps": max_steps,
              "episode_seed_base": base, "select": pc.select, "selected_step": selected, "last_step": ckpts[-1][0],
              "points": points,
-             "train_loss": [{"step": m["step"], "loss": m["loss"]} for m in metrics if "loss" in m]}
+             "train_loss": [{"step": m["step"], "loss": m["train/loss"]} for m in metrics if "train/loss" in m]}
     tmp = out / ".curve.tmp"
     tmp.write_text(json.dumps(curve, indent=2))
     tmp.replace(out / "curve.json")

@@ -231,8 +231,8 @@ def test_selected_checkpoint_is_what_a_run_directory_loads(tmp_path):
     run.start({})
     lin = torch.nn.Linear(2, 2)
     for step in (2, 4, 6):
-        run.log(step - 1, loss=float(step))
-        run.log(step, loss=float(step) + 1)
+        run.log(step - 1, {"train/loss": float(step)})
+        run.log(step, {"train/loss": float(step) + 1})
         run.save(step, {"model": lin})
     assert [s for s, _ in kept_checkpoints(run.root)] == [2, 4, 6]
     assert find_checkpoint(run.root).name == "00000006"  # no selection yet: last
