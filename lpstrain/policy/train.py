@@ -24,7 +24,7 @@ from lpsdata.errors import LpsError
 from lpsdata.loader import MixtureEntry, WindowDataset
 from lpsdata.stats import Normalizer, get_stats
 from lpstrain.data import target_entry, target_split
-from lpstrain.distributed import data_parallel, finish, init_distributed, local_device, mean_over_ranks, step_loader
+from lpstrain.distributed import barrier, data_parallel, finish, init_distributed, local_device, mean_over_ranks, step_loader
 from lpstrain.metrics import StepTimer, announce, header, progress
 from lpstrain.policy.model import DiffusionPolicy
 from lpstrain.runs import Run, autocast, resolve_device, seed_everything
@@ -150,6 +150,7 @@ def run_policy(cfg) -> Path:
     dist = init_distributed(device)
     device = local_device(device, dist)
     run = Run(cfg.run_dir("policy"), is_main=dist.is_main, config=cfg.to_dict(), stage="policy")
+    barrier(dist)  # rank 0 may have moved a changed run aside (--force): then no rank reuses it
     if run.done:
         announce(f"policy: {run.root} is done; reusing it", dist.is_main)
         return run.root

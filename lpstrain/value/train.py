@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from lpsdata.errors import LpsError
 from lpsdata.loader import WindowDataset
 from lpstrain.data import target_entry
-from lpstrain.distributed import Shard, data_parallel, finish, init_distributed, local_device, mean_over_ranks, step_loader
+from lpstrain.distributed import Shard, barrier, data_parallel, finish, init_distributed, local_device, mean_over_ranks, step_loader
 from lpstrain.metrics import StepTimer, announce, header, progress
 from lpstrain.runs import Run, resolve_device, seed_everything
 from lpstrain.value.model import RobustValue, value_meta
@@ -85,6 +85,7 @@ def run_value(cfg) -> Path:
     dist = init_distributed(device)
     device = local_device(device, dist)
     run = Run(cfg.run_dir(value_run_name(vc.mode)), is_main=dist.is_main, config=cfg.to_dict(), stage="value")
+    barrier(dist)  # rank 0 may have moved a changed run aside (--force): then no rank reuses it
     if run.done:
         announce(f"value ({vc.mode}): {run.root} is done; reusing it", dist.is_main)
         return run.root

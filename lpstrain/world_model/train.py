@@ -32,7 +32,7 @@ from lpsdata.schema import flow_key, image_key
 from lpsdata.stats import Normalizer, get_stats
 from lpsdata.store import Store
 from lpstrain.data import pretrain_entries, target_entry, target_split
-from lpstrain.distributed import DistInfo, data_parallel, finish, init_distributed, local_device, mean_over_ranks, step_loader
+from lpstrain.distributed import DistInfo, barrier, data_parallel, finish, init_distributed, local_device, mean_over_ranks, step_loader
 from lpstrain.metrics import StepTimer, announce, header, progress
 from lpstrain.runs import Run, find_checkpoint, load_weights, read_checkpoint_json, resolve_device, seed_everything
 from lpstrain.world_model.config import TrainLoopConfig, WorldModelConfig
@@ -214,6 +214,7 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
     dist = init_distributed(device)
     device = local_device(device, dist)
     run = Run(cfg.run_dir(stage), is_main=dist.is_main, config=cfg.to_dict(), stage=stage)
+    barrier(dist)  # rank 0 may have moved a changed run aside (--force): then no rank reuses it
     if run.done:
         announce(f"{stage}: {run.root} is done; reusing it", dist.is_main)
         return run.root

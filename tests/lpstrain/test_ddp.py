@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -41,18 +41,25 @@ def rows(run: Path) -> list[dict]:
 
 @pytest.fixture(scope="module")
 def two_ranks(tmp_path_factory):
-    """``lps train stage=all`` on 2 gloo ranks; returns (tmp dir, manifest, result, seconds)."""
+    """``lps train stage=all`` on 2 gloo ranks; returns (tmp dir, manifest, result, CPU seconds)."""
     tmp = tmp_path_factory.mktemp("ddp")
     manifest = write_manifest(tmp, make_wm_store(tmp), "ddp")
-    t0 = time.perf_counter()
+    cpu0 = _children_cpu()
     res = torchrun(tmp, "stage=all", f"manifest={manifest}", *ARGS)
-    return tmp, manifest, res, time.perf_counter() - t0
+    return tmp, manifest, res, _children_cpu() - cpu0
+
+
+def _children_cpu() -> float:
+    """CPU seconds used by finished child processes (torchrun and its ranks): the cost of a run,
+    unlike its wall time, does not grow when other jobs share the cores."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
 
 
 def test_stage_all_two_ranks_identical_weights_and_one_writer(two_ranks):
-    tmp, _, res, seconds = two_ranks
+    tmp, _, res, cpu_seconds = two_ranks
     assert res.returncode == 0, res.stderr[-3000:]
-    assert seconds < 60, seconds
+    assert cpu_seconds < 60, cpu_seconds
     runs = tmp / "runs" / "ddp"
     for stage in STAGES:
         w0 = load_file(str(tmp / f"rank0_{stage}.safetensors"))
