@@ -6,6 +6,11 @@ frame arrays this store writes have one simple layout (zarr v3 spec: regular chu
 chunked along time only, default ``/`` chunk keys, ``bytes`` + optional ``blosc`` or ``zstd``),
 which this module reads and writes directly (:class:`FrameReader`, :class:`FrameWriter`).
 Anything else falls back to zarr, so neither is ever wrong, only sometimes slower.
+
+Every chunk of a frame array is written whole (:class:`FrameWriter` never skips a chunk, not
+even one of fill values), so a chunk file missing inside the array's length is lost data: the
+reader raises :class:`~lpsdata.errors.LpsError` naming the file, as it does for a chunk that
+does not decode. It never serves fill values in their place.
 ``tests/lpsdata/test_loader.py`` and ``tests/lpsdata/test_chunks.py`` check them against zarr.
 
 Decoded chunks are kept in one least-recently-used cache per process, bounded in bytes
@@ -24,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 from numcodecs import Blosc, Zstd
+
+from lpsdata.errors import LpsError
 
 
 class ChunkCache:
@@ -112,9 +119,13 @@ class _Layout:
     def chunk_path(self, array_dir: Path, i: int) -> Path:
         return array_dir / "c" / f"{i}{self._tail}"
 
-    def decode(self, raw: bytes) -> np.ndarray:
-        buf = self.codec.decode(raw) if self.codec is not None else raw
-        return np.frombuffer(buf, dtype=self.dtype).reshape(self.chunk)
+    def decode(self, raw: bytes, path: Path | None = None) -> np.ndarray:
+        """One chunk file's bytes -> the chunk; :class:`LpsError` naming ``path`` when they do not decode."""
+        try:
+            buf = self.codec.decode(raw) if self.codec is not None else raw
+            return np.frombuffer(buf, dtype=self.dtype).reshape(self.chunk)
+        except Exception as e:  # numcodecs raises RuntimeError/ValueError; a short buffer, ValueError
+            raise LpsError(f"{path}: corrupt chunk, it does not decode ({type(e).__name__}: {e}); run `lps doctor`") from None
 
     def encode(self, chunk: np.ndarray) -> bytes:
         data = np.ascontiguousarray(chunk, self.dtype)
@@ -136,12 +147,15 @@ class FrameReader:
         hit = self._cache.get((self._key, i))
         if hit is not None:
             return hit
+        path = self._layout.chunk_path(self.dir, i)
         try:
-            raw = self._layout.chunk_path(self.dir, i).read_bytes()
+            raw = path.read_bytes()
         except FileNotFoundError:
-            out = np.full(self.chunk, self.fill, dtype=self.dtype)
-        else:
-            out = self._layout.decode(raw)
+            n = self.chunk[0]
+            raise LpsError(
+                f"{path}: missing chunk (rows {i * n}..{min((i + 1) * n, self.shape[0]) - 1} of {self.dir}); run `lps doctor`"
+            ) from None
+        out = self._layout.decode(raw, path)
         if len(out) == self.chunk[0] and (i + 1) * self.chunk[0] <= self.shape[0]:
             self._cache.put((self._key, i), out)  # only whole chunks: a growing tail may change
         return out
@@ -151,7 +165,10 @@ class FrameReader:
         if step != 1:
             raise ValueError("FrameReader reads contiguous ranges only")
         if self._zarr is not None:
-            return self._zarr[start:stop]
+            try:
+                return self._zarr[start:stop]
+            except Exception as e:  # zarr's errors arrive wrapped in its async machinery
+                raise LpsError(f"{self.dir}: rows {start}..{stop - 1} do not read ({type(e).__name__}: {e})") from None
         if stop <= start:
             return np.zeros((0, *self.shape[1:]), self.dtype)
         n = self.chunk[0]
@@ -185,10 +202,12 @@ class FrameWriter:
     def _current(self, i: int) -> np.ndarray:
         if self._last is not None and self._last[0] == i:
             return self._last[1].copy()
+        path = self._layout.chunk_path(self.dir, i)
         try:
-            return self._layout.decode(self._layout.chunk_path(self.dir, i).read_bytes()).copy()
-        except FileNotFoundError:
+            raw = path.read_bytes()
+        except FileNotFoundError:  # a chunk not written yet (rows being added)
             return np.full(self.chunk, self._layout.fill, dtype=self.dtype)
+        return self._layout.decode(raw, path).copy()
 
     def _put(self, i: int, chunk: np.ndarray | None = None, raw: bytes | None = None, atomic: bool = True) -> None:
         path = self._layout.chunk_path(self.dir, i)

@@ -41,6 +41,15 @@ FLAG_KEYS = ("is_first", "is_last", "is_terminal")
 ACTION_KINDS = ("eef_delta", "eef_pose", "joint_position", "joint_velocity", "twist", "raw")
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+MAX_NAME_LEN = 200
+"""Longest dataset or camera name: names become file names (``<name>.lock``,
+``flow_done_<camera>``), which most file systems cap at 255 bytes."""
+RESERVED_DATASET_NAMES = ("index",)
+"""Dataset names the store uses for itself (``.locks/index.lock`` serializes the index)."""
+MAX_IMAGE_SIZE = 1024
+"""Largest stored image side. An episode is held in memory at store resolution while it is
+ingested: 1024 x 1024 x 3 is 3 MiB a frame, 3 GiB for 1,000 frames; beyond that a typo
+(``--image-size 100000``: 30 GB a frame) would only fail deep inside OpenCV."""
 
 
 def image_key(camera: str) -> str:
@@ -57,13 +66,26 @@ def array_dir(store_path: str | Path, dataset: str, key: str, group: str = "data
 
 
 def check_name(kind: str, name: str) -> str:
-    """Dataset and camera names become zarr paths: keep them to a safe alphabet."""
+    """Dataset and camera names become zarr paths and file names: keep them to a safe alphabet
+    and length, and away from the names the store uses itself."""
     if not isinstance(name, str) or not _NAME_RE.match(name):
         raise LpsError(
             f"invalid {kind} name {name!r}: use letters, digits, '_', '-' and '.', "
             "starting with a letter or digit"
         )
+    if len(name) > MAX_NAME_LEN:
+        raise LpsError(f"invalid {kind} name {name[:40]}...: {len(name)} characters, at most {MAX_NAME_LEN}")
+    if kind == "dataset" and name in RESERVED_DATASET_NAMES:
+        raise LpsError(f"invalid dataset name {name!r}: reserved by the store, choose another name")
     return name
+
+
+def check_image_size(size: int | tuple[int, int], what: str = "--image-size") -> tuple[int, int]:
+    """``(H, W)`` from a side or a pair, each within ``1..MAX_IMAGE_SIZE``."""
+    hw = (size, size) if isinstance(size, (int, np.integer)) else tuple(size)
+    if len(hw) != 2 or not all(isinstance(v, (int, np.integer)) and 1 <= v <= MAX_IMAGE_SIZE for v in hw):
+        raise LpsError(f"{what} {size}: each side must be an integer from 1 to {MAX_IMAGE_SIZE} pixels")
+    return int(hw[0]), int(hw[1])
 
 
 @dataclass
@@ -122,7 +144,7 @@ class DatasetSpec:
         check_name("dataset", self.name)
         for cam in self.cameras:
             check_name("camera", cam)
-        self.image_size = (int(self.image_size[0]), int(self.image_size[1]))
+        self.image_size = check_image_size(tuple(int(v) for v in self.image_size), f"dataset {self.name!r}: image_size")
         if isinstance(self.action_space, dict):
             self.action_space = ActionSpace.from_json(self.action_space)
         for key in self.extras:
@@ -198,6 +220,9 @@ class Episode:
     seed: int | None = None
     info: dict[str, Any] = field(default_factory=dict)
     """Free JSON per episode (source file, time range, ...)."""
+    aliases: tuple[str, ...] = ()
+    """Source ids an older lps gave this same episode: an episode stored under one of them is
+    not added again (re-running an ingest over an older store resumes)."""
 
     @property
     def length(self) -> int:

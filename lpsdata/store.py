@@ -7,7 +7,10 @@ Write protocol (what makes a crash at any moment leave a valid store):
 2. the per-episode arrays under ``meta/`` (except ``episode_ends``) are grown and written;
 3. ``meta/episode_ends`` is extended by one value: **the commit record**. Its committed part
    is the longest strictly increasing positive prefix (see :func:`committed_ends`), so even a
-   kill between growing it and writing the value commits nothing.
+   kill between growing it and writing the value commits nothing. Its chunks are written in
+   order, so the uncommitted part is always fill (zeros): any other value there, an end past
+   the arrays' length, or an end whose frame is not flagged ``is_last`` is damage, refused
+   with a message naming ``lps doctor STORE --repair`` (never "repaired" by truncating).
 
 Zarr's local store writes each chunk file atomically (temp file + rename), so a kill leaves
 every array with whole chunks, some of them longer than ``episode_ends`` says. Opening a store
@@ -19,10 +22,12 @@ append and rebuilt on open when it is out of step.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import json
 import os
 import shutil
+import uuid
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -32,7 +37,7 @@ import polars as pl
 import zarr
 from zarr.codecs import BloscCodec
 
-from lpsdata.chunks import FrameWriter
+from lpsdata.chunks import FrameReader, FrameWriter
 from lpsdata.errors import LpsError
 from lpsdata.schema import FLOW_PREFIX, FORMAT_VERSION, IMAGE_PREFIX, DatasetSpec, Episode, array_dir
 
@@ -87,9 +92,26 @@ class Dataset:
 
     @property
     def episode_ends(self) -> np.ndarray:
+        """The committed episode ends; :class:`LpsError` when the commit record is damaged."""
         if self._ends is None:
-            self._ends = committed_ends(np.asarray(self.group["meta/episode_ends"][:], dtype=np.int64))
+            raw = np.asarray(self.group["meta/episode_ends"][:], dtype=np.int64)
+            problem = ends_problem(raw, self._data_length(), self._flag)
+            if problem:
+                raise LpsError(
+                    f"{self.store.path}: dataset {self.name!r}: meta/episode_ends is damaged ({problem}); "
+                    f"nothing was changed: run `lps doctor {self.store.path} --repair`"
+                )
+            self._ends = committed_ends(raw)
         return self._ends
+
+    def _data_length(self) -> int:
+        """Rows every per-frame array of the spec holds (they are grown before the commit
+        record; derived arrays such as flow are grown later, by their own stage)."""
+        data = self.group["data"]
+        return min((data[k].shape[0] for k in self.spec.array_shapes() if k in data), default=0)
+
+    def _flag(self, key: str, rows: np.ndarray) -> np.ndarray:
+        return np.asarray(self.group["data"][key][:], bool)[rows]
 
     @property
     def num_episodes(self) -> int:
@@ -126,9 +148,12 @@ class Dataset:
         return self.group["data"][key]
 
     def read(self, key: str, start: int = 0, stop: int | None = None) -> np.ndarray:
-        """Frames ``[start, stop)`` of one array (``stop`` defaults to the committed length)."""
+        """Frames ``[start, stop)`` of one array (``stop`` defaults to the committed length).
+        A missing or undecodable chunk is an :class:`LpsError` naming its file."""
         stop = self.num_frames if stop is None else stop
-        return self.array(key)[start:stop]
+        self.array(key)  # the error naming the dataset's arrays
+        rows = FrameReader(array_dir(self.store.path, self.name, key))[start:stop]
+        return rows if rows.flags.writeable else rows.copy()  # a view of a cached chunk: not the caller's to change
 
     def episode(self, i: int, keys: Iterable[str] | None = None) -> dict[str, np.ndarray]:
         start, stop = self.episode_bounds(i)
@@ -212,12 +237,24 @@ class Dataset:
         for ep in episodes:
             if not ep.source_id:
                 raise LpsError(f"dataset {self.name!r}: an episode needs a source_id")
-            if self.has_episode(ep.source_id) or ep.source_id in seen:
+            if ep.source_id in seen or any(self.has_episode(s) for s in (ep.source_id, *ep.aliases)):
                 continue
             seen.add(ep.source_id)
             todo.append((ep, ep.arrays(self.spec)))  # validate everything before writing anything
         if not todo:
             return 0
+        try:
+            return self._append(todo)
+        except OSError as e:
+            if e.errno not in _NO_SPACE:
+                raise
+            _remove_temporaries(Path(self.store.path) / "datasets" / self.name)
+            raise LpsError(
+                f"{self.store.path}: {os.strerror(e.errno)} while appending to dataset {self.name!r} "
+                f"({e.filename or 'zarr metadata'}); the store keeps its last commit: free space and re-run to resume"
+            ) from None
+
+    def _append(self, todo: list[tuple[Episode, dict[str, np.ndarray]]]) -> int:
         n0, e0 = self.num_frames, self.num_episodes
         lengths = [ep.length for ep, _ in todo]
         n1, e1 = n0 + sum(lengths), e0 + len(todo)
@@ -241,12 +278,16 @@ class Dataset:
         new_ends = n0 + np.cumsum(lengths, dtype=np.int64)
         ends = mg["episode_ends"]
         ends.resize((e1,))
-        ends[e0:e1] = new_ends  # commit
+        for lo in [e0, *range((e0 // META_CHUNK + 1) * META_CHUNK, e1, META_CHUNK)]:
+            hi = min(e1, (lo // META_CHUNK + 1) * META_CHUNK)
+            ends[lo:hi] = new_ends[lo - e0 : hi - e0]  # commit, chunk by chunk in order: the rest stays fill
         self._ends = np.concatenate([self.episode_ends, new_ends])
+        new_rows = []
         for i, (ep, _) in enumerate(todo):
             self.source_ids.add(ep.source_id)
             start = int(new_ends[i] - lengths[i])
-            self.store._on_append(self, e0 + i, self._row(e0 + i, start, lengths[i], rows[i]))
+            new_rows.append(self._row(e0 + i, start, lengths[i], rows[i]))
+        self.store._on_append(self, e0, new_rows)
         self.store._write_index()
         return len(todo)
 
@@ -285,13 +326,21 @@ class Dataset:
         return fixed
 
     def index_rows(self) -> list[dict[str, Any]]:
-        return [self._index_row(i) for i in range(self.num_episodes)]
-
-    def _index_row(self, i: int) -> dict[str, Any]:
-        start, stop = self.episode_bounds(i)
-        m = self.episode_meta(i)
-        return self._row(i, start, stop - start, {**m, "success": -1 if m["success"] is None else int(m["success"]),
-                                                 "seed": -1 if m["seed"] is None else m["seed"]})
+        """The index rows of every committed episode, from one read of each per-episode array."""
+        n = self.num_episodes
+        if not n:
+            return []
+        ends = self.episode_ends
+        starts = np.concatenate([[0], ends[:-1]])
+        g = self.group["meta"]
+        cols = {k: g[k][:n] for k in ("success", "seed", "source_id", "language")}
+        return [
+            self._row(i, int(starts[i]), int(ends[i] - starts[i]), {
+                "success": int(cols["success"][i]), "seed": int(cols["seed"][i]),
+                "source_id": str(cols["source_id"][i]), "language": str(cols["language"][i]),
+            })
+            for i in range(n)
+        ]
 
     def _row(self, i: int, start: int, length: int, m: dict[str, Any]) -> dict[str, Any]:
         return {
@@ -315,12 +364,48 @@ def committed_ends(raw: np.ndarray) -> np.ndarray:
     Growing the array (its metadata) and writing the new value (its chunk) are two atomic
     file writes; a kill between them leaves a trailing fill value (0). Episodes are never
     empty, so committed ends are strictly increasing and positive: the commit record is the
-    longest such prefix."""
+    longest such prefix. (:func:`ends_problem` tells a torn write from damage.)"""
     if len(raw) == 0:
         return raw
     ok = np.concatenate([[raw[0] > 0], np.diff(raw) > 0])
     n = len(raw) if ok.all() else int(np.argmin(ok))
     return raw[:n]
+
+
+def ends_problem(raw: np.ndarray, data_length: int, flag: Any) -> str | None:
+    """What is wrong with a commit record, or None when it is a valid one (torn tail included).
+
+    A torn write leaves only fill (0) after the committed prefix: the chunks are written in
+    order. Anything else there, an end past the per-frame arrays' length, or an episode whose
+    first/last frame is not flagged ``is_first``/``is_last`` is damage. ``flag(key, rows)``
+    reads a flag array at ``rows``."""
+    ends = committed_ends(raw)
+    n = len(ends)
+    if n < len(raw) and raw[n:].any():
+        bad = n + int(np.flatnonzero(raw[n:])[0])
+        after = f"after {int(raw[n - 1])}" if n else "first entry"
+        return f"episode {n} ends at {int(raw[n])}, {after}, and episode {bad} at {int(raw[bad])}: not increasing"
+    if n == 0:
+        return None
+    if int(ends[-1]) > data_length:
+        return f"the last episode ends at frame {int(ends[-1])}, the per-frame arrays hold {data_length}"
+    starts = np.concatenate([[0], ends[:-1]])
+    for key, rows in (("is_last", ends - 1), ("is_first", starts)):
+        ok = flag(key, rows)
+        if not ok.all():
+            i = int(np.argmin(ok))
+            return f"episode {i} ({int(starts[i])}..{int(ends[i])}) has no {key} flag at frame {int(rows[i])}"
+    return None
+
+
+_NO_SPACE = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
+"""Write errors that mean "no room": disk full, quota, file size limit."""
+
+
+def _remove_temporaries(root: Path) -> None:
+    """Delete this process's leftover temporary chunk files under ``root`` (after a failed write)."""
+    for p in root.rglob(f"*.{os.getpid()}.tmp"):
+        p.unlink(missing_ok=True)
 
 
 def _json_default(o: Any) -> Any:
@@ -359,7 +444,9 @@ class Store:
 
     # ------------------------------------------------------------------ open / create
     @classmethod
-    def open(cls, path: str | os.PathLike, mode: str = "r", create: bool = False) -> Store:
+    def open(cls, path: str | os.PathLike, mode: str = "r", create: bool = False, repair: bool = True) -> Store:
+        """``repair=False`` (for ``lps doctor``): open for writing without truncating torn
+        writes or syncing the index, so that a damaged dataset can be inspected."""
         path = Path(path)
         if mode not in ("r", "a"):
             raise ValueError(f"mode must be 'r' or 'a', not {mode!r}")
@@ -368,7 +455,10 @@ class Store:
                 raise LpsError(f"{path}: no such store")
             if mode != "a":
                 raise ValueError("create=True needs mode='a'")
-            return cls._create(path)
+            created = cls._create(path)
+            if created is not None:
+                return created
+            # another process created it first: open its store
         if not (path / "zarr.json").is_file():
             raise LpsError(f"{path}: not an lps store (no zarr.json)")
         try:
@@ -381,24 +471,40 @@ class Store:
         if fmt != FORMAT_VERSION:
             raise LpsError(f"{path}: store format {fmt} is not supported (this lps reads format {FORMAT_VERSION})")
         store = cls(path, root, mode)
-        if mode == "a":
+        if mode == "a" and repair:
             store._repair_and_sync_index()
         return store
 
     @classmethod
-    def _create(cls, path: Path) -> Store:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".creating")
-        if tmp.exists():
-            shutil.rmtree(tmp)
-        root = zarr.open_group(zarr.storage.LocalStore(tmp), mode="w")
-        root.attrs.update({"lps_format": FORMAT_VERSION})
-        root.create_group("datasets")
-        os.replace(tmp, path)  # a store exists whole or not at all
+    def _create(cls, path: Path) -> Store | None:
+        """Build a new store under a temporary name of its own and rename it into place; None
+        when another process's store took the name first (the caller opens that one)."""
+        for parent in [path.parent, *path.parent.parents]:
+            if parent.exists():
+                if not parent.is_dir():
+                    raise LpsError(f"{path}: cannot create the store: {parent} is a file, not a directory")
+                break
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise LpsError(f"{path}: cannot create the store ({e.strerror})") from None
+        tmp = path.with_name(f".{path.name}.creating.{os.getpid()}.{uuid.uuid4().hex[:8]}")
+        try:
+            root = zarr.open_group(zarr.storage.LocalStore(tmp), mode="w")
+            root.attrs.update({"lps_format": FORMAT_VERSION})
+            root.create_group("datasets")
+            pl.DataFrame([], schema=_INDEX_SCHEMA).write_parquet(tmp / INDEX_FILE)
+            try:
+                os.rename(tmp, path)  # a store exists whole or not at all
+            except OSError as e:
+                if e.errno not in (errno.EEXIST, errno.ENOTEMPTY, errno.EISDIR):
+                    raise
+                return None  # lost the race
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
         root = zarr.open_group(zarr.storage.LocalStore(path), mode="r+")
         store = cls(path, root, "a")
         store._index = {}
-        store._write_index()
         return store
 
     def close(self) -> None:
@@ -473,16 +579,16 @@ class Store:
             return self._index[ds.name]
         return ds.index_rows()
 
-    def _on_append(self, ds: Dataset, i: int, row: dict[str, Any]) -> None:
-        """Record the index row of a just-committed episode (written by the caller)."""
+    def _on_append(self, ds: Dataset, e0: int, rows: list[dict[str, Any]]) -> None:
+        """Record the index rows of episodes ``e0, e0+1, ...`` just committed (the caller writes
+        the index). The cached rows are extended; rebuilt from the store only when out of step."""
         if self._index is None:
-            self._index = {d.name: d.index_rows() for d in self.datasets()}
-            return  # built from the store, row included
-        rows = self._index.setdefault(ds.name, [])
-        if len(rows) != i:
-            rows[:] = ds.index_rows()
+            self._index = {}
+        have = self._index.setdefault(ds.name, [])
+        if len(have) == e0:
+            have.extend(rows)
         else:
-            rows.append(row)
+            self._index[ds.name] = ds.index_rows()  # committed episodes, these included
 
     def _write_index(self) -> None:
         """Rewrite ``index.parquet``. Datasets this process does not write may be appended to by
@@ -504,8 +610,17 @@ class Store:
             self._index = index
             rows = [r for name in sorted(index) for r in index[name]]
             tmp = self.path / f"{INDEX_FILE}.{os.getpid()}.tmp"
-            pl.DataFrame(rows, schema=_INDEX_SCHEMA).write_parquet(tmp)
-            os.replace(tmp, self.path / INDEX_FILE)
+            try:
+                pl.DataFrame(rows, schema=_INDEX_SCHEMA).write_parquet(tmp)
+                os.replace(tmp, self.path / INDEX_FILE)
+            except Exception as e:  # polars reports a full disk as its own error type
+                tmp.unlink(missing_ok=True)
+                if isinstance(e, OSError) and e.errno not in _NO_SPACE:
+                    raise
+                raise LpsError(
+                    f"{self.path}: cannot write {INDEX_FILE} ({e}); the episodes are committed, the "
+                    "index is rebuilt at the next open for writing: free space and re-run"
+                ) from None
 
     def _repair_and_sync_index(self) -> None:
         repaired = []
@@ -529,7 +644,11 @@ class Store:
             in_step = {k: v for k, v in counts.items() if v} == have
         except Exception:
             in_step = False
-        if not in_step:
+        if in_step:  # the index on disk is current: keep its rows (appends extend them)
+            self._index = {name: [] for name in counts}
+            for row in df.iter_rows(named=True):
+                self._index[row["dataset"]].append(row)
+        else:
             self._index = {ds.name: ds.index_rows() for ds in self.datasets()}
             self._write_index()
 
