@@ -29,6 +29,7 @@ from cli import train_cmds  # noqa: E402,F401
 from cli import wm_cmds  # noqa: E402,F401
 from cli import policy_cmds  # noqa: E402,F401
 from cli import lerobot_cmds  # noqa: E402,F401
+from cli import doctor_cmds  # noqa: E402,F401
 
 
 

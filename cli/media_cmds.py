@@ -18,8 +18,10 @@ def parse_image_size(text: str) -> tuple[int, int]:
     m = re.fullmatch(r"\s*(\d+)\s*(?:[xX]\s*(\d+)\s*)?", text)
     if not m or int(m.group(1)) < 1 or (m.group(2) is not None and int(m.group(2)) < 1):
         raise LpsError(f"--image-size {text!r}: expected SIZE or HxW (e.g. 84 or 96x128)")
+    from lpsdata.schema import check_image_size
+
     h = int(m.group(1))
-    return h, int(m.group(2)) if m.group(2) else h
+    return check_image_size((h, int(m.group(2)) if m.group(2) else h))
 
 
 def _need(store: Optional[Path], dataset: Optional[str]) -> tuple[Path, str]:
@@ -50,6 +52,7 @@ def rosbag(
     embodiment: str = typer.Option("unknown", "--embodiment", help="Robot name stored with the dataset (Panda, UR5e, ...)."),
     task: str = typer.Option("", "--task", help="Task name or description stored with the dataset."),
     list_: bool = typer.Option(False, "--list", help="Print the topics of each bag (type, count, rate) and exit; writes nothing."),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="Skip bags that do not read (and say which) and exit 0. Default: ingest the good ones, then exit 1 naming the bad ones."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars on stderr."),
 ) -> None:
     """Read ROS bags into a store: images resampled to a fixed rate by nearest timestamp, optional actions aligned the same way."""
@@ -68,6 +71,8 @@ def rosbag(
             typer.echo(f"skipped: {s}", err=True)
         if skipped and len(skipped) == sum(len(find_bags(p)) for p in paths):
             raise LpsError(skipped[0] if len(skipped) == 1 else f"no bag could be read ({len(skipped)} skipped)")
+        if skipped and not skip_bad:
+            raise LpsError(f"{len(skipped)} bag(s) could not be read (pass --skip-bad to accept)")
         return
     store_path, name = _need(store, dataset)
     cfg = RosbagConfig(
@@ -77,7 +82,8 @@ def rosbag(
         depth=depth, clock=clock, min_frames=min_frames,
     )
     size = parse_image_size(image_size) if image_size else None
-    report = ingest_rosbag(paths, store_path, name, cfg, embodiment=embodiment, task=task, image_size=size, progress=progress)
+    report = ingest_rosbag(paths, store_path, name, cfg, embodiment=embodiment, task=task, image_size=size,
+                           progress=progress, skip_bad=skip_bad)
     typer.echo(report.summary())
 
 
@@ -95,6 +101,7 @@ def video(
     source_fps: Optional[float] = typer.Option(None, "--source-fps", help="Frame rate of the files when their container declares none or a wrong one."),
     embodiment: str = typer.Option("human", "--embodiment", help="Embodiment stored with the dataset."),
     task: str = typer.Option("play", "--task", help="Task name or description stored with the dataset."),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="Skip videos that do not read (and say which) and exit 0. Default: ingest the good ones, then exit 1 naming the bad ones."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars on stderr."),
 ) -> None:
     """Read videos (any codec FFmpeg decodes, H.264 included) into an action-free dataset, cut into fixed-length episodes."""
@@ -103,5 +110,6 @@ def video(
     cfg = VideoConfig(fps=fps, episode_seconds=episode_seconds or None, min_seconds=min_seconds,
                       camera=camera_name, source_fps=source_fps)
     size = parse_image_size(image_size) if image_size else None
-    report = ingest_video(paths, store, dataset, cfg, embodiment=embodiment, task=task, image_size=size, progress=progress)
+    report = ingest_video(paths, store, dataset, cfg, embodiment=embodiment, task=task, image_size=size,
+                          progress=progress, skip_bad=skip_bad)
     typer.echo(report.summary())

@@ -41,7 +41,7 @@ import numpy as np
 
 from lpsdata.errors import LpsError
 from lpsdata.imaging import resize_frames
-from lpsdata.schema import ActionSpace, DatasetSpec, Episode, check_name
+from lpsdata.schema import ActionSpace, DatasetSpec, Episode, check_image_size, check_name
 from lpsdata.sources.tfrecord import iter_shard
 
 EEF_ACTION_NAMES = ["dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"]
@@ -505,6 +505,8 @@ class Decoder:
         builds a nested dict per step, which costs more than the image decoding. Should the
         fast path fail on a record, the public path decodes it (and reports real errors), and
         is used from then on."""
+        if not record:
+            raise LpsError(f"{where}: empty record (0 bytes): not an episode")
         if self.fast:
             try:
                 return self._decode_columns(record, where)
@@ -549,7 +551,9 @@ class Decoder:
             example = self.source.features.deserialize_example_np(record, decoders=self._decoders or None)
         except Exception as e:  # protobuf / tfds errors on a record that does not match features.json
             raise LpsError(f"{where}: cannot decode the record with features.json ({type(e).__name__}: {e})") from None
-        steps_ds = example.pop("steps")
+        steps_ds = example.pop("steps", None)
+        if steps_ds is None:
+            raise LpsError(f"{where}: the record holds no 'steps' (not an RLDS episode)")
         T = len(steps_ds)
         image_keys = set(self.cameras.values())
         columns: dict[str, list[Any]] = {}
@@ -667,9 +671,7 @@ def ingest_oxe(
         raise LpsError(f"--max-len {max_len} is below --min-len {min_len}")
     if episodes is not None and episodes < 1:
         raise LpsError(f"--episodes must be >= 1, got {episodes}")
-    size = (image_size, image_size) if isinstance(image_size, int) else tuple(image_size)
-    if min(size) < 1:
-        raise LpsError(f"--image-size must be positive, got {image_size}")
+    size = check_image_size(image_size)
 
     source = open_tfds_dir(data_dir, split)
     if image_key or action_keys:

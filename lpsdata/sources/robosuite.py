@@ -14,7 +14,11 @@ HDF5 layouts users already have.
     and ``data.attrs["env"]``/``["env_info"]``, no images - the states are replayed in the
     simulator to render the cameras, proprio, rewards and success.
 
-  Every demo is checked (keys, shapes, lengths) before anything is written.
+  Every demo is checked (keys, shapes, lengths, finite values) before anything is written.
+
+Source ids hold the file's content digest (``robomimic:<file name>:<sha256[:16]>:<demo>``):
+two different files with the same name are two sources, the same file is the same source
+wherever it lies (a re-run resumes).
 
 Per-frame arrays of a robosuite dataset: ``image_<cam>``, ``action`` (7: dx, dy, dz, dax, day,
 daz, gripper; kind ``eef_delta``), ``reward`` (sparse task reward after the action),
@@ -35,7 +39,8 @@ from typing import Any
 import numpy as np
 
 from lpsdata.errors import LpsError
-from lpsdata.schema import ActionSpace, DatasetSpec, Episode
+from lpsdata.schema import ActionSpace, DatasetSpec, Episode, check_image_size
+from lpsdata.sources import content_digest
 
 SOURCE_COLLECT = "robosuite"
 SOURCE_ROBOMIMIC = "robomimic"
@@ -150,6 +155,7 @@ def collect_robosuite(
         raise LpsError(f"--episodes must be >= 1, got {episodes}")
     if image_size < 8:
         raise LpsError(f"--image-size must be >= 8, got {image_size}")
+    check_image_size(image_size)
     name = check_name("dataset", dataset or default_dataset_name(task, robot))
     cams = parse_cameras(cameras)
     if not cams:
@@ -338,11 +344,13 @@ def ingest_robosuite(
     (robomimic) or 84 (rendered). ``flip``: robomimic images are bottom-up (robosuite's OpenGL
     convention); flip them to the store's top-left origin. ``use_model_file``: replay each
     demo.hdf5 demo in the MuJoCo model it recorded (``model_file``), else in this robosuite's
-    default model of the task. Idempotent by ``file name:demo``.
+    default model of the task. Idempotent by the file's content digest and the demo key.
 
     Returns ``{"dataset", "layout", "added", "skipped", "frames"}``."""
     from lpsdata.schema import check_name
 
+    if image_size is not None:
+        check_image_size(image_size)
     path = Path(file)
     info = inspect_hdf5(path)
     name = check_name("dataset", dataset or default_dataset_name(info["task"], info["robot"]))
@@ -351,8 +359,20 @@ def ingest_robosuite(
     return _ingest_demo_hdf5(path, store_path, name, info, cameras, image_size, progress, use_model_file)
 
 
+def _check_finite(ds: Any, path: Path, name: str) -> None:
+    values = np.asarray(ds[:])
+    if np.issubdtype(values.dtype, np.number) and not np.isfinite(values).all():
+        row = int(np.flatnonzero(~np.isfinite(values.reshape(len(values), -1)).all(axis=1))[0])
+        raise LpsError(f"{path}: '{name}' holds NaN or inf (first at row {row})")
+
+
+PROPRIO_KEYS = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos": None}
+"""robomimic proprio observations and their widths (None: any, the gripper's joint count)."""
+
+
 def _check_robomimic(f: Any, path: Path, demos: list[str], cams: list[str]) -> tuple[dict, list[int]]:
-    """Validate every demo; returns (obs key shapes of the first demo, lengths)."""
+    """Validate every demo (keys, shapes, lengths, finite values); returns (obs key shapes of
+    the first demo, lengths). Nothing is written before this passes for the whole file."""
     data = f["data"]
     lengths, shapes = [], None
     for d in demos:
@@ -361,6 +381,9 @@ def _check_robomimic(f: Any, path: Path, demos: list[str], cams: list[str]) -> t
         T = int(actions.shape[0])
         if actions.ndim != 2 or actions.shape[1] != 7:
             raise LpsError(f"{path}: '{where}/actions' has shape {actions.shape}, expected (T, 7)")
+        if T == 0:
+            raise LpsError(f"{path}: '{where}' is an empty demo (0 steps)")
+        _check_finite(actions, path, f"{where}/actions")
         obs = _need(g, "obs", path, where)
         for key in [f"{c}_image" for c in cams]:
             a = _need(obs, key, path, f"{where}/obs")
@@ -370,10 +393,22 @@ def _check_robomimic(f: Any, path: Path, demos: list[str], cams: list[str]) -> t
             if key in g and g[key].shape[0] != T:
                 raise LpsError(f"{path}: '{where}/{key}' has {g[key].shape[0]} rows, 'actions' has {T}")
         for key in ("rewards", "dones"):
-            _need(g, key, path, where)
-        for key in ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"):
-            if key in obs and obs[key].shape[0] != T:
-                raise LpsError(f"{path}: '{where}/obs/{key}' has {obs[key].shape[0]} rows, 'actions' has {T}")
+            a = _need(g, key, path, where)
+            if a.shape != (T,):
+                raise LpsError(f"{path}: '{where}/{key}' has shape {a.shape}, expected ({T},)")
+            _check_finite(a, path, f"{where}/{key}")
+        if "states" in g:
+            if g["states"].ndim != 2:
+                raise LpsError(f"{path}: '{where}/states' has shape {g['states'].shape}, expected ({T}, S)")
+            _check_finite(g["states"], path, f"{where}/states")
+        for key, width in PROPRIO_KEYS.items():
+            if key not in obs:
+                continue
+            a = obs[key]
+            if a.ndim != 2 or a.shape[0] != T or (width is not None and a.shape[1] != width):
+                expected = f"({T}, {width if width is not None else 'G'})"
+                raise LpsError(f"{path}: '{where}/obs/{key}' has shape {a.shape}, expected {expected}")
+            _check_finite(a, path, f"{where}/obs/{key}")
         here = {k: (tuple(obs[k].shape[1:]), str(obs[k].dtype)) for k in obs.keys()}
         here["states"] = tuple(g["states"].shape[1:]) if "states" in g else None
         if shapes is None:
@@ -384,6 +419,17 @@ def _check_robomimic(f: Any, path: Path, demos: list[str], cams: list[str]) -> t
                     raise LpsError(f"{path}: '{where}' differs from the first demo in {k!r}: {here.get(k)} vs {shapes.get(k)}")
         lengths.append(T)
     return shapes, lengths
+
+
+def _refuse_legacy_ids(ds: Any, path: Path, kind: str, demos: list[str]) -> None:
+    """Ids of older lps were ``<kind>:<file name>:<demo>``: they cannot tell this file from
+    another of the same name, so resuming over them could skip or duplicate demos."""
+    if any(ds.has_episode(f"{kind}:{path.name}:{d}") for d in demos):
+        raise LpsError(
+            f"dataset {ds.name!r} holds demos of a file named {path.name!r} ingested by an older lps "
+            "(source ids without the file's content digest): whether they are this file's cannot be "
+            "told, ingest into a new --dataset"
+        )
 
 
 def _ingest_robomimic(path, store_path, name, info, cameras, image_size, flip, progress) -> dict[str, Any]:
@@ -433,10 +479,12 @@ def _ingest_robomimic(path, store_path, name, info, cameras, image_size, flip, p
         )
         sparse = not bool(kw.get("reward_shaping", False))
         added = skipped = frames = 0
+        digest = content_digest(path)
         with Store.open(store_path, mode="a", create=True) as store:
             ds = store.create_dataset(spec)
+            _refuse_legacy_ids(ds, path, "robomimic", demos)
             for d in tqdm(demos, desc=f"ingest {path.name}", unit="demo", disable=not progress):
-                sid = f"robomimic:{path.name}:{d}"
+                sid = f"robomimic:{path.name}:{digest}:{d}"
                 if ds.has_episode(sid):
                     skipped += 1
                     continue
@@ -488,6 +536,8 @@ def _ingest_demo_hdf5(path, store_path, name, info, cameras, image_size, progres
                 raise LpsError(f"{path}: '{where}/actions' has shape {actions.shape}, expected (T, 7)")
             if states.shape[0] != actions.shape[0] or states.shape[0] == 0:
                 raise LpsError(f"{path}: '{where}/states' has {states.shape[0]} rows, 'actions' has {actions.shape[0]}")
+            _check_finite(actions, path, f"{where}/actions")
+            _check_finite(states, path, f"{where}/states")
         env = make_env(info["robot"], info["task"], cams, size, seed=0, control_freq=info["control_freq"])
         try:
             sdim = int(env.get_state().shape[0])
@@ -501,10 +551,12 @@ def _ingest_demo_hdf5(path, store_path, name, info, cameras, image_size, progres
                                     collector="replayed states")
             added = skipped = frames = 0
             loaded_xml = None
+            digest = content_digest(path)
             with Store.open(store_path, mode="a", create=True) as store:
                 ds = store.create_dataset(spec)
+                _refuse_legacy_ids(ds, path, "robosuite-demo", demos)
                 for d in tqdm(demos, desc=f"replay {path.name}", unit="demo", disable=not progress):
-                    sid = f"robosuite-demo:{path.name}:{d}"
+                    sid = f"robosuite-demo:{path.name}:{digest}:{d}"
                     if ds.has_episode(sid):
                         skipped += 1
                         continue

@@ -34,7 +34,8 @@ from typing import Any
 import numpy as np
 
 from lpsdata.errors import LpsError
-from lpsdata.schema import ActionSpace, DatasetSpec, Episode, check_name
+from lpsdata.sources import path_and_size
+from lpsdata.schema import ActionSpace, DatasetSpec, Episode, check_image_size, check_name
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
@@ -705,6 +706,7 @@ def read_bag(path: Path, cfg: RosbagConfig, progress: bool = False) -> BagEpisod
 
         episodes = []
         resolved = str(path.resolve())
+        identity = path_and_size(path)
         for k, a, b, grid, picks, skews in plans:
             images = {cam_of[t]: np.stack([frames[t][int(i)] for i in picks[t]]) for t in rgb_topics}
             extras = {f"depth_{cam_of[t]}": np.stack([frames[t][int(i)] for i in picks[t]]) for t in depth_topics}
@@ -723,8 +725,10 @@ def read_bag(path: Path, cfg: RosbagConfig, progress: bool = False) -> BagEpisod
                 "worst_skew_s": skews,
             }
             episodes.append(Episode(
-                # the raw segment bounds do not depend on fps: the same bag gives the same ids
-                source_id=f"rosbag:{resolved}:{a}-{b}",
+                # the raw segment bounds do not depend on fps: the same bag gives the same ids;
+                # the size tells a bag from another recorded later under the same path
+                source_id=f"rosbag:{identity}:{a}-{b}",
+                aliases=(f"rosbag:{resolved}:{a}-{b}",),  # the ids of lps before the size was in them
                 images=images,
                 action=None if act_arr is None else act_arr[picks[cfg.action_topic]],
                 extras=extras,
@@ -786,7 +790,7 @@ def size_and_rate_defaults(store_path: Path, dataset: str, image_size, cfg) -> N
     old = existing_spec(store_path, dataset)
     if image_size is None:
         image_size = tuple(old.image_size) if old else cfg.image_size
-    cfg.image_size = (int(image_size[0]), int(image_size[1]))
+    cfg.image_size = check_image_size(tuple(image_size))
     if cfg.fps is None and old is not None:
         cfg.fps = float(old.fps)
 
@@ -797,12 +801,15 @@ def ingest_file_episodes(
     dataset: str,
     read: Callable[[Path], tuple[list[Episode], DatasetSpec, list[str], float, int]],
     on_first: Callable[[DatasetSpec], None] | None = None,
+    skip_bad: bool = False,
 ) -> IngestReport:
     """The per-file loop shared by the media sources: ``read(file)`` returns
     ``(episodes, spec, notes, worst_skew_s, decoded)`` or raises :class:`LpsError`; a file that
-    fails (or whose spec does not match the dataset) is skipped and reported, the others are
-    appended. The store is created at the first file that reads; when no file reads, nothing
-    is written and the error is raised (the file's own message for a single file)."""
+    fails (or whose spec does not match the dataset) is skipped, the others are appended. The
+    store is created at the first file that reads; when no file reads, nothing is written and
+    the error is raised (the file's own message for a single file). When some files were
+    skipped, the good ones are kept (a re-run resumes) and :class:`LpsError` names the bad
+    ones, unless ``skip_bad`` accepts them (the report lists them)."""
     from lpsdata.stats import compute_stats
     from lpsdata.store import Store
 
@@ -852,6 +859,13 @@ def ingest_file_episodes(
             f"none of {len(report.skipped)} files could be ingested: "
             + "; ".join(f"{Path(f).name}: {why}" for f, why in report.skipped)
         )
+    if report.skipped and not skip_bad:
+        raise LpsError(
+            f"{len(report.skipped)} of {len(files)} file(s) could not be ingested: "
+            + "; ".join(f"{f}: {why}" for f, why in report.skipped)
+            + f" (the {len(report.files_ok)} other file(s) were ingested, {report.episodes_added} episode(s) added;"
+            " fix or remove the bad file(s) and re-run, or pass --skip-bad to skip them)"
+        )
     return report
 
 
@@ -864,11 +878,13 @@ def ingest_rosbag(
     task: str = "",
     image_size: tuple[int, int] | None = None,
     progress: bool = False,
+    skip_bad: bool = False,
 ) -> IngestReport:
     """Ingest bags (files, ROS2 bag directories, or directories holding bags) into one dataset.
 
     ``image_size`` / ``cfg.fps`` default to the existing dataset's when there is one (else 84x84
     and the first bag's image rate); the first bag that reads fixes them for the others.
+    A bag that does not read is an error after the others are ingested, unless ``skip_bad``.
     """
     from tqdm import tqdm
 
@@ -896,6 +912,6 @@ def ingest_rosbag(
         return r.episodes, spec, r.notes, r.worst_skew_s, r.decoded
 
     try:
-        return ingest_file_episodes(files, Path(store_path), dataset, read)
+        return ingest_file_episodes(files, Path(store_path), dataset, read, skip_bad=skip_bad)
     finally:
         bar.close()

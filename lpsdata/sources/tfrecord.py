@@ -66,6 +66,7 @@ def iter_tfrecord(path: str | os.PathLike, verify: bool = True) -> Iterator[tupl
     checksum was verified, so a consumer never sees a corrupt record.
     """
     path = Path(path)
+    size = path.stat().st_size
     with open(path, "rb", buffering=1 << 20) as f:
         index = 0
         offset = 0
@@ -79,6 +80,9 @@ def iter_tfrecord(path: str | os.PathLike, verify: bool = True) -> Iterator[tupl
             length, length_crc = _HEADER.unpack(header)
             if verify and masked_crc32c(header[:8]) != length_crc:
                 raise LpsError(f"{where}: CRC mismatch in the record length (corrupt shard)")
+            left = size - offset - _HEADER.size
+            if length > left:  # checked before reading: the field may say terabytes
+                raise LpsError(f"{where}: corrupt or truncated shard: the record says {length} data bytes, {left} are left in the file")
             data = f.read(length)
             if len(data) < length:
                 raise LpsError(f"{where}: truncated shard ({len(data)} of {length} data bytes)")

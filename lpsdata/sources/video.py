@@ -25,6 +25,7 @@ import numpy as np
 
 from lpsdata.errors import LpsError
 from lpsdata.schema import DatasetSpec, Episode, check_name
+from lpsdata.sources import path_and_size
 from lpsdata.sources.rosbag import IngestReport, default_workers, ingest_file_episodes, map_ordered, size_and_rate_defaults
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".webm", ".mov", ".m4v")
@@ -174,6 +175,7 @@ def read_video(path: Path, cfg: VideoConfig, progress: bool = False) -> VideoEpi
     notes: list[str] = []
     episodes = []
     resolved = str(path.resolve())
+    identity = path_and_size(path)  # a file recorded later under the same path is another source
     src_idx = np.asarray(src_idx, np.int64)
     for e, a in enumerate(range(0, n, per)):
         b = min(a + per, n)
@@ -182,7 +184,8 @@ def read_video(path: Path, cfg: VideoConfig, progress: bool = False) -> VideoEpi
             continue
         start_s, end_s = a / fps, (b - 1) / fps
         episodes.append(Episode(
-            source_id=f"video:{resolved}:{round(start_s * 1000)}-{round(end_s * 1000)}ms",
+            source_id=f"video:{identity}:{round(start_s * 1000)}-{round(end_s * 1000)}ms",
+            aliases=(f"video:{resolved}:{round(start_s * 1000)}-{round(end_s * 1000)}ms",),  # ids before the size was in them
             images={cfg.camera: np.stack(frames[a:b])},
             info={
                 "source": "video",
@@ -211,11 +214,13 @@ def ingest_video(
     task: str = "play",
     image_size: tuple[int, int] | None = None,
     progress: bool = False,
+    skip_bad: bool = False,
 ) -> IngestReport:
     """Ingest video files (or directories of them) into one action-free dataset.
 
     ``image_size`` / ``cfg.fps`` default to the existing dataset's when there is one (else 84x84
     and the first video's rate); the first video that reads fixes the rate for the others.
+    A video that does not read is an error after the others are ingested, unless ``skip_bad``.
     """
     from tqdm import tqdm
 
@@ -237,6 +242,6 @@ def ingest_video(
         return r.episodes, spec, r.notes, r.worst_skew_s, r.decoded
 
     try:
-        return ingest_file_episodes(files, Path(store_path), dataset, read)
+        return ingest_file_episodes(files, Path(store_path), dataset, read, skip_bad=skip_bad)
     finally:
         bar.close()

@@ -226,7 +226,7 @@ def test_directory_ingests_good_bags_and_reports_bad_ones(bags, tmp_path):
     (d / "d_truncated.mcap").write_bytes(mcap_data[: len(mcap_data) // 2])
     write_bag(d / "e_ros2", "ros2", "sqlite3", n_frames=5)
     store = tmp_path / "s.zarr"
-    rep = ingest_rosbag([d], store, "r", cfg(image_topics=[FRONT], action_topic=JOINTS))
+    rep = ingest_rosbag([d], store, "r", cfg(image_topics=[FRONT], action_topic=JOINTS), skip_bad=True)
     assert rep.files_ok == [str(good), str(d / "e_ros2")]
     skipped = dict(rep.skipped)
     assert set(skipped) == {str(d / n) for n in ("b_empty.bag", "c_truncated.bag", "d_truncated.mcap")}

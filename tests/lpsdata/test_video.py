@@ -70,7 +70,7 @@ def test_ingest_directory_idempotent_and_reports_bad_files(tmp_path):
     good = write_video(tmp_path / "e.avi", n_frames=60, fps=30.0)
     (d / "e_truncated.avi").write_bytes(good.read_bytes()[: good.stat().st_size // 2])
     store = tmp_path / "s.zarr"
-    rep = ingest_video([d], store, "human", VideoConfig(episode_seconds=1.0))
+    rep = ingest_video([d], store, "human", VideoConfig(episode_seconds=1.0), skip_bad=True)
     assert rep.files_ok == [str(d / "a.mp4"), str(d / "sub" / "b.webm")]
     skipped = dict(rep.skipped)
     assert "0 bytes" in skipped[str(d / "c_empty.mp4")]
@@ -85,8 +85,9 @@ def test_ingest_directory_idempotent_and_reports_bad_files(tmp_path):
         assert indices(b) == list(range(0, 30, 2))
         meta = ds.episode_meta(3)
         assert meta["info"]["file"].endswith("b.webm") and meta["info"]["source_fps"] == 30.0
-        assert meta["source_id"].endswith("b.webm:0-933ms")
-    again = ingest_video([d], store, "human", VideoConfig(episode_seconds=1.0))
+        size = (d / "sub" / "b.webm").stat().st_size
+        assert meta["source_id"].endswith(f"b.webm@{size}:0-933ms")  # absolute path and size
+    again = ingest_video([d], store, "human", VideoConfig(episode_seconds=1.0), skip_bad=True)
     assert again.episodes_added == 0 and again.episodes_existing == 4
 
 
