@@ -118,7 +118,11 @@ def check_store(path: str | Path, repair: bool = False) -> DoctorReport:
     store = Store.open(path, mode="a" if repair else "r", repair=False)
     try:
         for name in store.dataset_names:
-            ds = store[name]
+            try:
+                ds = store[name]
+            except LpsError as e:  # damaged metadata: nothing of it can be checked
+                report.findings.append(Finding(name, "zarr.json", str(e)))
+                continue
             if repair:
                 ds._require_writable()
             _check_dataset(ds, report, repair)

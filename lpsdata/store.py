@@ -81,6 +81,10 @@ class Dataset:
         self.store = store
         self.name = name
         self.group = group
+        try:
+            self._handles = (dict(group["data"].arrays()), dict(group["meta"].arrays()))
+        except Exception as e:  # a damaged zarr.json: zarr says neither which nor where
+            raise LpsError(f"{store.path}: dataset {name!r}: {_damaged_metadata(store.path / 'datasets' / name, e)}") from None
         self.spec = DatasetSpec.from_attrs(dict(group.attrs))
         self._ends: np.ndarray | None = None
         self._source_ids: set[str] | None = None
@@ -249,9 +253,10 @@ class Dataset:
             if e.errno not in _NO_SPACE:
                 raise
             _remove_temporaries(Path(self.store.path) / "datasets" / self.name)
+            where = f" ({e.filename})" if e.filename else ""
             raise LpsError(
-                f"{self.store.path}: {os.strerror(e.errno)} while appending to dataset {self.name!r} "
-                f"({e.filename or 'zarr metadata'}); the store keeps its last commit: free space and re-run to resume"
+                f"{self.store.path}: {os.strerror(e.errno)} while appending to dataset {self.name!r}{where}; "
+                "the store keeps its last commit: free space and re-run to resume"
             ) from None
 
     def _append(self, todo: list[tuple[Episode, dict[str, np.ndarray]]]) -> int:
@@ -408,6 +413,16 @@ def _remove_temporaries(root: Path) -> None:
         p.unlink(missing_ok=True)
 
 
+def _damaged_metadata(root: Path, error: Exception) -> str:
+    """Name the first ``zarr.json`` under ``root`` that does not parse."""
+    for meta in sorted(root.rglob("zarr.json")):
+        try:
+            json.loads(meta.read_text())
+        except (ValueError, UnicodeDecodeError):
+            return f"{meta} is not valid JSON (damaged metadata; restore it from a copy of the store)"
+    return f"its metadata does not read ({type(error).__name__}: {error})"
+
+
 def _json_default(o: Any) -> Any:
     if isinstance(o, (np.integer,)):
         return int(o)
@@ -522,7 +537,10 @@ class Store:
     # ------------------------------------------------------------------ datasets
     @property
     def dataset_names(self) -> list[str]:
-        return sorted(name for name, _ in self.root["datasets"].groups())
+        """Datasets whose commit record exists (one being created by another process, or whose
+        creation was killed, is not a dataset yet)."""
+        root = self.path / "datasets"
+        return sorted(p.name for p in root.iterdir() if (p / "meta" / "episode_ends" / "zarr.json").is_file())
 
     def __contains__(self, name: str) -> bool:
         return name in self.dataset_names
@@ -544,7 +562,9 @@ class Store:
         one after checking that ``spec`` matches it."""
         if self.mode != "a":
             raise LpsError(f"{self.path}: store is open read-only")
-        if spec.name in self.root["datasets"]:
+        if spec.name not in self:
+            self._lock_dataset(spec.name)
+        if spec.name in self:  # (also when another process created it before we held the lock)
             if not exist_ok:
                 raise LpsError(f"{self.path}: dataset {spec.name!r} exists")
             ds = self[spec.name]
@@ -552,8 +572,10 @@ class Store:
             if diffs:
                 raise LpsError(f"dataset {spec.name!r} exists with other settings: " + "; ".join(diffs))
             return ds
-        self._lock_dataset(spec.name)
-        g = self.root["datasets"].create_group(spec.name)
+        if spec.name in self.root["datasets"]:  # a creation killed half-way: it holds nothing
+            del self.root["datasets"][spec.name]
+        # the attributes exist from the start: a concurrent reader never sees a group without them
+        g = self.root["datasets"].create_group(spec.name, attributes=spec.to_attrs())
         data = g.create_group("data")
         for key, (shape, dtype) in spec.array_shapes().items():
             _create_frame_array(data, key, (0, *shape), dtype)
@@ -562,7 +584,6 @@ class Store:
             meta.create_array(key, shape=(0,), dtype=dtype, chunks=(META_CHUNK,), fill_value=fill)
         # the commit record exists last: a dataset without it was never created
         meta.create_array("episode_ends", shape=(0,), dtype="int64", chunks=(META_CHUNK,))
-        g.attrs.update(spec.to_attrs())
         if self._index is not None:
             self._index[spec.name] = []
         return self[spec.name]

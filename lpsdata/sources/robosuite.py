@@ -16,9 +16,9 @@ HDF5 layouts users already have.
 
   Every demo is checked (keys, shapes, lengths, finite values) before anything is written.
 
-Source ids hold the file's content digest (``robomimic:<file name>:<sha256[:16]>:<demo>``):
-two different files with the same name are two sources, the same file is the same source
-wherever it lies (a re-run resumes).
+Source ids hold the file's content digest (``robomimic:<sha256[:16]>:<demo>``): two different
+files with the same name are two sources, the same file is the same source wherever it lies
+and whatever its name (a re-run resumes). Each episode's info keeps the file's path.
 
 Per-frame arrays of a robosuite dataset: ``image_<cam>``, ``action`` (7: dx, dy, dz, dax, day,
 daz, gripper; kind ``eef_delta``), ``reward`` (sparse task reward after the action),
@@ -484,7 +484,7 @@ def _ingest_robomimic(path, store_path, name, info, cameras, image_size, flip, p
             ds = store.create_dataset(spec)
             _refuse_legacy_ids(ds, path, "robomimic", demos)
             for d in tqdm(demos, desc=f"ingest {path.name}", unit="demo", disable=not progress):
-                sid = f"robomimic:{path.name}:{digest}:{d}"
+                sid = f"robomimic:{digest}:{d}"
                 if ds.has_episode(sid):
                     skipped += 1
                     continue
@@ -556,7 +556,7 @@ def _ingest_demo_hdf5(path, store_path, name, info, cameras, image_size, progres
                 ds = store.create_dataset(spec)
                 _refuse_legacy_ids(ds, path, "robosuite-demo", demos)
                 for d in tqdm(demos, desc=f"replay {path.name}", unit="demo", disable=not progress):
-                    sid = f"robosuite-demo:{path.name}:{digest}:{d}"
+                    sid = f"robosuite-demo:{digest}:{d}"
                     if ds.has_episode(sid):
                         skipped += 1
                         continue
