@@ -18,6 +18,12 @@ small and a 4x larger dataset (bounded memory: the peak should not grow with the
     python benchmarks/oxe_ingest.py                   # 16 shards x 6 x 100 steps, ~1 min on 2 cores
     python benchmarks/oxe_ingest.py --shards 8 --length 40 --out /tmp/small.json
 
+``--resume`` measures instead what a re-run after a kill costs, in the same run: ``ingest``
+(fresh store) against ``resume`` (a store already holding the first half of the episodes,
+put there untimed by ``--episodes``; the timed run skips those and ingests the rest), both
+as frames/s of the frames they add, and their ratio (goal: about 1). Writes
+``benchmarks/results/oxe_ingest_resume.json`` unless ``--out`` says otherwise.
+
 Imports happen before the clock starts in every phase. What remains fixed per ingest (reading
 the TFDS metadata, creating the dataset, the statistics and the index at the end: ~0.1 s) is
 visible on a small dataset: at 8 shards x 6 x 40 steps the ratio is lower.
@@ -39,6 +45,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 PHASES = ("decode", "decode_same_path", "ingest")
+RESUME_PHASES = ("ingest", "resume")
 sys.path.insert(0, str(ROOT))
 
 
@@ -103,8 +110,58 @@ def phase_ingest(data_dir: Path, store: Path) -> dict:
             "decode_seconds": r.decode_seconds, "write_seconds": r.write_seconds}
 
 
-def run_phase(phase: str, data_dir: Path, store: Path | None = None) -> dict:
-    cmd = [sys.executable, __file__, "--phase", phase, "--data-dir", str(data_dir)]
+def phase_prefill(data_dir: Path, store: Path, episodes: int) -> dict:
+    from lpsdata.sources.oxe import ingest_oxe
+
+    r = ingest_oxe(data_dir, store, image_size=84, episodes=episodes, progress=False)
+    return {"frames": r.frames, "episodes": r.added}
+
+
+def phase_resume(data_dir: Path, store: Path) -> dict:
+    """The second run of an interrupted ingest: the stored episodes are skipped, the rest added."""
+    import lpsdata.store  # noqa: F401
+    import lpsdata.stats  # noqa: F401
+    import tqdm  # noqa: F401
+    from lpsdata.sources.oxe import ingest_oxe
+
+    t0 = time.perf_counter()
+    r = ingest_oxe(data_dir, store, image_size=84, progress=False)
+    return {"frames": r.frames, "present": r.present, "seconds": time.perf_counter() - t0}
+
+
+def resume_main(args, large: Path, tmp: Path) -> dict:
+    from lpsdata.sources.oxe import open_tfds_dir
+
+    half = (open_tfds_dir(large).num_episodes or args.shards * args.per_shard) // 2
+    speed: dict[str, list[float]] = {p: [] for p in RESUME_PHASES}
+    for rep in range(args.repeats):
+        for phase in RESUME_PHASES:
+            store = tmp / f"{phase}_{rep}.zarr"
+            if phase == "resume":
+                run_phase("prefill", large, store, ["--episodes", str(half)])
+            r = run_phase(phase, large, store)
+            speed[phase].append(r["frames"] / r["seconds"])
+            print(f"{phase:7s} rep {rep}: {r['frames']} frames added in {r['seconds']:.2f} s, "
+                  f"{speed[phase][-1]:.0f} frames/s", file=sys.stderr)
+    best = {k: max(v) for k, v in speed.items()}
+    return {
+        "benchmark": "oxe_ingest_resume",
+        "dataset": f"fractal20220817_data layout, 256x320 JPEG, {args.shards} shards x {args.per_shard} episodes x {args.length} steps",
+        "baseline": "a fresh ingest of the same directory in the same run",
+        "resume_setup": f"the store holds the first {half} episodes (ingested untimed with --episodes {half})",
+        "ingest_frames_per_s": round(best["ingest"], 1),
+        "resume_frames_per_s": round(best["resume"], 1),
+        "ratio_resume_over_ingest": round(best["resume"] / best["ingest"], 3),
+        "all_frames_per_s": {k: [round(x, 1) for x in v] for k, v in speed.items()},
+        "repeats": args.repeats,
+        "load_average_1min_end": round(os.getloadavg()[0], 2),
+        "cpus": os.cpu_count(),
+        "command": "python benchmarks/oxe_ingest.py " + " ".join(sys.argv[1:]),
+    }
+
+
+def run_phase(phase: str, data_dir: Path, store: Path | None = None, extra: list[str] | None = None) -> dict:
+    cmd = [sys.executable, __file__, "--phase", phase, "--data-dir", str(data_dir), *(extra or [])]
     if store is not None:
         cmd += ["--store", str(store)]
     out = subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=ROOT)
@@ -117,15 +174,23 @@ def main() -> None:
     ap.add_argument("--per-shard", type=int, default=6, help="episodes per shard")
     ap.add_argument("--length", type=int, default=100, help="steps per episode")
     ap.add_argument("--repeats", type=int, default=2, help="best of N for the speed numbers")
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "oxe_ingest.json")
-    ap.add_argument("--phase", choices=PHASES, help=argparse.SUPPRESS)
+    ap.add_argument("--out", type=Path, default=None, help="result file (default benchmarks/results/oxe_ingest[_resume].json)")
+    ap.add_argument("--resume", action="store_true", help="measure a resumed ingest against a fresh one (see above)")
+    ap.add_argument("--phase", choices=PHASES + ("prefill", "resume"), help=argparse.SUPPRESS)
+    ap.add_argument("--episodes", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--data-dir", type=Path, help=argparse.SUPPRESS)
     ap.add_argument("--store", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    name = "oxe_ingest_resume.json" if args.resume else "oxe_ingest.json"
+    args.out = args.out or ROOT / "benchmarks" / "results" / name
 
     if args.phase:  # child process: one measurement, JSON on the last stdout line
         if args.phase == "ingest":
             res = phase_ingest(args.data_dir, args.store)
+        elif args.phase == "prefill":
+            res = phase_prefill(args.data_dir, args.store, args.episodes)
+        elif args.phase == "resume":
+            res = phase_resume(args.data_dir, args.store)
         else:
             res = (phase_decode if args.phase == "decode" else phase_decode_same_path)(args.data_dir)
         res["peak_rss_mb"] = peak_rss_mb()
@@ -133,6 +198,14 @@ def main() -> None:
         return
 
     load_start = os.getloadavg()[0]  # other jobs on the machine make every number noisier
+    if args.resume:
+        with tempfile.TemporaryDirectory(prefix="lps_oxe_resume_") as tmp:
+            tmp = Path(tmp)
+            result = resume_main(args, build(tmp / "large", args.shards, args.per_shard, args.length), tmp)
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(result, indent=2) + "\n")
+        print(json.dumps(result, indent=2))
+        return
     with tempfile.TemporaryDirectory(prefix="lps_oxe_bench_") as tmp:
         tmp = Path(tmp)
         small_shards = max(1, args.shards // 4)

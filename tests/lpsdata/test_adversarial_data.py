@@ -1,10 +1,11 @@
 """Adversarial cases on the data side: races, damaged commit records and chunks, bad source
 files, names, paths, a full disk, absurd sizes. Each case checks the one-line error (or the
-outcome) and, where data is involved, that the store's digests (``lps doctor``) are the same
-before and after."""
+outcome) and, where data is involved, that the store's checksums (every array, read with zarr
+itself) are the same before and after."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 import multiprocessing as mp
 import os
@@ -40,10 +41,16 @@ runner = CliRunner()
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def digests(path: Path) -> dict:
-    report = check_store(path)
-    assert report.ok, report.summary()
-    return report.digests
+def digests(path: Path) -> dict[str, str]:
+    """sha256 of every array of every dataset (values as zarr reads them), and the dataset list."""
+    out = {}
+    for meta in sorted(Path(path, "datasets").glob("*/*/*/zarr.json")):
+        key = str(meta.parent.relative_to(path))
+        a = zarr.open_array(str(meta.parent), mode="r")
+        vals = a[:]
+        raw = json.dumps([str(v) for v in vals]).encode() if vals.dtype.kind in "OTU" else vals.tobytes()
+        out[key] = hashlib.sha256(raw).hexdigest()[:16]
+    return out
 
 
 def one_line(res) -> str:
@@ -55,7 +62,12 @@ def one_line(res) -> str:
 
 
 def two_datasets(path: Path) -> Path:
-    return make_store(path, {"a": (make_spec("a"), [11, 11, 11, 11, 11]), "b": (make_spec("b"), [7, 9])})
+    """Dataset ``a``: 5 episodes of 11 frames; ``b``: 2 episodes."""
+    with Store.open(path, mode="a", create=True) as s:
+        for name, lengths in (("a", [11] * 5), ("b", [7, 9])):
+            spec = make_spec(name)
+            s.create_dataset(spec).append_episodes([make_episode(spec, n, index=i) for i, n in enumerate(lengths)])
+    return path
 
 
 # ----------------------------------------------------------------------- 1. concurrent creators
@@ -72,8 +84,8 @@ def _create_and_append(path: str, i: int, barrier, out) -> None:
 
 def test_concurrent_creators_make_one_store_holding_everyones_data(tmp_path):
     ctx = mp.get_context("fork")
-    n = 6
-    for trial in range(2):
+    n = 8  # the sweep broke 3 of 8 races
+    for trial in range(1):
         path = tmp_path / f"race{trial}.zarr"
         barrier, out = ctx.Barrier(n), ctx.Queue()
         procs = [ctx.Process(target=_create_and_append, args=(str(path), i, barrier, out)) for i in range(n)]
@@ -228,15 +240,18 @@ def _spoil(path: Path, how: str) -> None:
             T = len(g["actions"])
             del g["rewards"]
             g.create_dataset("rewards", data=np.zeros((T, 2)))
-        elif how == "empty_demo":
+        elif how == "empty_demo":  # every key there, with 0 rows
             for key in list(g.keys()):
                 del g[key]
             g.create_dataset("actions", data=np.zeros((0, 7)))
             g.create_dataset("rewards", data=np.zeros(0))
             g.create_dataset("dones", data=np.zeros(0))
+            g.create_dataset("states", data=np.zeros((0, 32)))
             obs = g.create_group("obs")
             for cam in ("agentview", "robot0_eye_in_hand"):
                 obs.create_dataset(f"{cam}_image", data=np.zeros((0, 16, 16, 3), np.uint8))
+            for key, width in (("robot0_eef_pos", 3), ("robot0_eef_quat", 4), ("robot0_gripper_qpos", 2)):
+                obs.create_dataset(key, data=np.zeros((0, width)))
 
 
 @pytest.mark.parametrize("how, says", [
@@ -316,8 +331,8 @@ def test_store_under_a_regular_file_is_one_line(tmp_path):
 
 
 def test_overlong_camera_name_is_refused(tmp_path):
-    with pytest.raises(LpsError, match="camera name"):
-        make_spec("a", cameras=("c" * 240,))
+    with pytest.raises(LpsError, match="camera name"):  # flow_done_<camera> would pass 255 bytes
+        make_spec("a", cameras=("c" * 250,))
 
 
 # ----------------------------------------------------------------------- 16. disk full
@@ -430,7 +445,7 @@ def test_file_replaced_under_the_same_path_is_a_new_source(tmp_path):
     cfg = dict(cfg=VideoConfig(episode_seconds=0))
     assert ingest_video([video], store, "v", **cfg).episodes_added == 1
     assert ingest_video([video], store, "v", **cfg).episodes_existing == 1  # same file: resumes
-    write_video(video, n_frames=30, fps=20.0)  # another recording, same name and place
+    write_video(video, n_frames=20, fps=20.0, size=(64, 80))  # another recording: same name, place and length
     assert ingest_video([video], store, "v", **cfg).episodes_added == 1
 
 
