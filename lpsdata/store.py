@@ -547,7 +547,7 @@ class Store:
 
     def __getitem__(self, name: str) -> Dataset:
         if name not in self._datasets:
-            if name not in self.root["datasets"]:
+            if name not in self.dataset_names:
                 have = ", ".join(self.dataset_names) or "none"
                 raise LpsError(f"{self.path}: no dataset {name!r} (datasets: {have})")
             self._datasets[name] = Dataset(self, name, self.root["datasets"][name])
@@ -603,8 +603,9 @@ class Store:
     def _on_append(self, ds: Dataset, e0: int, rows: list[dict[str, Any]]) -> None:
         """Record the index rows of episodes ``e0, e0+1, ...`` just committed (the caller writes
         the index). The cached rows are extended; rebuilt from the store only when out of step."""
-        if self._index is None:
-            self._index = {}
+        if self._index is None:  # (a store opened without repair): built from the store, these included
+            self._index = {d.name: d.index_rows() for d in self.datasets()}
+            return
         have = self._index.setdefault(ds.name, [])
         if len(have) == e0:
             have.extend(rows)
