@@ -428,7 +428,9 @@ def test_absurd_image_size_is_refused_before_any_work(tmp_path, fractal):
 # ----------------------------------------------------------------------- 19. resume keeps the index
 def test_reopened_store_extends_the_index_it_read_instead_of_rebuilding(tmp_path):
     spec = make_spec("a", image_size=4, action_dim=1)
-    path = make_store(tmp_path / "s.zarr", {"a": (spec, [2] * 30), "b": (make_spec("b", image_size=4), [3, 3])})
+    path = make_store(tmp_path / "s.zarr", {"b": (make_spec("b", image_size=4), [3, 3])})
+    with Store.open(path, mode="a") as s:
+        s.create_dataset(spec).append_episodes([make_episode(spec, 2, index=k) for k in range(30)])
     with Store.open(path, mode="a") as s:
         assert s._index is not None and len(s._index["a"]) == 30  # read from index.parquet
         s["a"].append_episodes([make_episode(spec, 2, index=100 + k) for k in range(5)])
