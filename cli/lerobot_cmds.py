@@ -20,6 +20,7 @@ def ingest_lerobot_cmd(
     task: Optional[str] = typer.Option(None, "--task", help="Dataset task. Default: the one task all episodes share, else the directory name (each episode keeps its own task as language)."),
     embodiment: Optional[str] = typer.Option(None, "--embodiment", help="Robot name. Default: robot_type of meta/info.json."),
     episodes: Optional[str] = typer.Option(None, "--episodes", help="Comma-separated episode indices to ingest. Default: all."),
+    skip_bad: bool = typer.Option(False, "--skip-bad", help="Skip episodes that do not read (and say which) and exit 0. Default: ingest the good ones, then exit 1 naming the bad ones."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ) -> None:
     """Read a LeRobotDataset v3 (parquet frames + mp4 videos) into a store, one atomic episode at a time; re-running resumes."""
@@ -35,7 +36,7 @@ def ingest_lerobot_cmd(
             raise LpsError(f"--episodes {episodes!r}: expected comma-separated integers (e.g. 0,1,5)") from None
     cfg = LeRobotConfig(image_size=parse_image_size(image_size) if image_size else None, task=task,
                         embodiment=embodiment, episodes=picked)
-    r = ingest_lerobot(source, store, dataset, cfg, progress=not quiet)
+    r = ingest_lerobot(source, store, dataset, cfg, progress=not quiet, skip_bad=skip_bad)
     lines = [f"{r.dataset}: {r.episodes_added} episode(s) added ({r.frames_added} frames), "
              f"{r.episodes_existing} already in the store; {r.seconds:.1f} s"]
     if r.worst_skew_s:

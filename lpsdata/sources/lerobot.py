@@ -483,12 +483,14 @@ def ingest_lerobot(
     dataset: str | None = None,
     cfg: LeRobotConfig | None = None,
     progress: bool = False,
+    skip_bad: bool = False,
 ) -> IngestReport:
     """Ingest a LeRobotDataset v3 (a directory, or a hub repo id in the local LeRobot cache)
     into dataset ``dataset`` (default: the dataset directory's name) of the store.
 
     One episode at a time: decoded whole (PyAV for videos), checked, appended atomically; an
-    episode that fails is skipped and reported. Idempotent by ``lerobot:<root>:<episode>``."""
+    episode that fails is skipped, and an error names it after the others are ingested unless
+    ``skip_bad``. Idempotent by ``lerobot:<root>:<episode>``."""
     from tqdm import tqdm
 
     cfg = cfg or LeRobotConfig()
@@ -532,7 +534,7 @@ def ingest_lerobot(
         return [ep], spec, [], skew, decoded
 
     try:
-        report = ingest_file_episodes(list(by_unit), Path(store_path), name, read) if todo else IngestReport(dataset=name)
+        report = ingest_file_episodes(list(by_unit), Path(store_path), name, read, skip_bad=skip_bad, unit="episode") if todo else IngestReport(dataset=name)
     finally:
         bar.close()
     report.episodes_existing += existing

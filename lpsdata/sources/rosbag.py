@@ -802,6 +802,7 @@ def ingest_file_episodes(
     read: Callable[[Path], tuple[list[Episode], DatasetSpec, list[str], float, int]],
     on_first: Callable[[DatasetSpec], None] | None = None,
     skip_bad: bool = False,
+    unit: str = "file",
 ) -> IngestReport:
     """The per-file loop shared by the media sources: ``read(file)`` returns
     ``(episodes, spec, notes, worst_skew_s, decoded)`` or raises :class:`LpsError`; a file that
@@ -861,10 +862,10 @@ def ingest_file_episodes(
         )
     if report.skipped and not skip_bad:
         raise LpsError(
-            f"{len(report.skipped)} of {len(files)} file(s) could not be ingested: "
+            f"{len(report.skipped)} of {len(files)} {unit}(s) could not be ingested: "
             + "; ".join(f"{f}: {why}" for f, why in report.skipped)
-            + f" (the {len(report.files_ok)} other file(s) were ingested, {report.episodes_added} episode(s) added;"
-            " fix or remove the bad file(s) and re-run, or pass --skip-bad to skip them)"
+            + f" (the {len(report.files_ok)} other {unit}(s) were ingested, {report.episodes_added} episode(s) added;"
+            f" fix or remove the bad {unit}(s) and re-run, or pass --skip-bad to skip them)"
         )
     return report
 

@@ -256,7 +256,9 @@ def test_errors_name_the_file_and_write_nothing(tmp_path, exported):
     shutil.copytree(good, short)
     eps = pl.read_parquet(short / "meta/episodes/chunk-000/file-000.parquet")
     eps.with_columns(pl.Series("length", [12, 10, 15])).write_parquet(short / "meta/episodes/chunk-000/file-000.parquet")
-    r = ingest_lerobot(short, store)
+    with pytest.raises(LpsError, match=r"1 of 3 episode\(s\) could not be ingested: .*holds 9 frames of episode 1.*--skip-bad"):
+        ingest_lerobot(short, store)  # the two good episodes are in, the bad one is an error
+    r = ingest_lerobot(short, tmp_path / "skip.zarr", skip_bad=True)
     assert r.episodes_added == 2 and len(r.skipped) == 1
     assert "holds 9 frames of episode 1, meta/episodes says length 10" in r.skipped[0][1]
 
