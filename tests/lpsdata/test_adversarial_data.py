@@ -9,6 +9,7 @@ import hashlib
 import json
 import multiprocessing as mp
 import os
+import re
 import shutil
 import struct
 import subprocess
@@ -270,7 +271,7 @@ def test_bad_robomimic_demo_is_refused_before_anything_is_written(tmp_path, how,
     before = digests(store)
     res = runner.invoke(app, ["ingest", "robosuite", str(f), "--store", str(store), "--dataset", "new", "-q"])
     msg = one_line(res)
-    assert str(f) in msg and __import__("re").search(says, msg), msg
+    assert str(f) in msg and re.search(says, msg), msg
     assert digests(store) == before  # no dataset 'new', demo_0 not committed
     with Store.open(store) as s:
         assert "new" not in s
