@@ -74,6 +74,7 @@ class Finding:
 class DoctorReport:
     path: str
     findings: list[Finding] = field(default_factory=list)
+    datasets: int = 0
     chunks: int = 0
     """Chunk files read and decoded."""
     digests: dict[str, dict[str, str]] = field(default_factory=dict)
@@ -92,7 +93,7 @@ class DoctorReport:
     def summary(self) -> str:
         lines = [f.line() for f in self.findings]
         lines += [f"truncated torn write: {r}" for r in self.repaired]
-        n = len(self.digests)
+        n = self.datasets
         if self.ok:
             state = "repaired" if self.findings else "ok"
             lines.append(f"{self.path}: {state}: {n} dataset(s), {self.chunks} chunk(s) verified")
@@ -105,7 +106,7 @@ class DoctorReport:
 
     def to_json(self) -> dict[str, Any]:
         return {
-            "path": self.path, "ok": self.ok, "chunks": self.chunks, "digests": self.digests,
+            "path": self.path, "ok": self.ok, "datasets": self.datasets, "chunks": self.chunks, "digests": self.digests,
             "repaired_torn_writes": self.repaired,
             "findings": [f.__dict__ for f in self.findings],
         }
@@ -117,6 +118,7 @@ def check_store(path: str | Path, repair: bool = False) -> DoctorReport:
     report = DoctorReport(str(path))
     store = Store.open(path, mode="a" if repair else "r", repair=False)
     try:
+        report.datasets = len(store.dataset_names)
         for name in store.dataset_names:
             try:
                 ds = store[name]
