@@ -48,6 +48,11 @@ class SpatialSoftmax(nn.Module):
     def __init__(self, channels: int, num_keypoints: int):
         super().__init__()
         self.proj = nn.Conv2d(channels, num_keypoints, 1)
+        # A constant added to a keypoint map does not move its softmax: the bias's true gradient
+        # is zero, and Adam would turn the float noise in it into learning-rate-sized random
+        # steps (runs that should be identical then differ in it). It stays, frozen, so that
+        # checkpoints keep their keys.
+        self.proj.bias.requires_grad_(False)
         self.num_keypoints = num_keypoints
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -84,7 +84,8 @@ def _create_and_append(path: str, i: int, barrier, out) -> None:
 
 
 def test_concurrent_creators_make_one_store_holding_everyones_data(tmp_path):
-    ctx = mp.get_context("fork")
+    # spawn, not fork: a child forked after this process started polars' thread pool can hang
+    ctx = mp.get_context("spawn")
     n = 8  # the sweep broke 3 of 8 races
     for trial in range(1):
         path = tmp_path / f"race{trial}.zarr"
@@ -92,7 +93,7 @@ def test_concurrent_creators_make_one_store_holding_everyones_data(tmp_path):
         procs = [ctx.Process(target=_create_and_append, args=(str(path), i, barrier, out)) for i in range(n)]
         for p in procs:
             p.start()
-        results = dict(out.get(timeout=60) for _ in procs)
+        results = dict(out.get(timeout=180) for _ in procs)
         for p in procs:
             p.join(30)
         assert results == {i: 2 for i in range(n)}  # every creator appended its episodes
