@@ -10,8 +10,18 @@ import typer
 from cli import common
 from cli.common import app, collect_app, export_app, flow_app, ingest_app, wm_app
 
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"lps {common.version()}")
+        raise typer.Exit()
+
+
 @app.callback()
-def _root(ctx: typer.Context, debug: bool = typer.Option(False, "--debug", help="Show full tracebacks on errors.")) -> None:
+def _root(
+    ctx: typer.Context,
+    debug: bool = typer.Option(False, "--debug", help="Show full tracebacks on errors."),
+    version: bool = typer.Option(False, "--version", is_eager=True, callback=_print_version, help="Print the version and exit."),
+) -> None:
     common.DEBUG["on"] = debug
     if int(os.environ.get("WORLD_SIZE", "1")) > 1 and ctx.invoked_subcommand:  # torchrun (torch imported only then)
         from lpstrain.distributed import refusal

@@ -6,7 +6,7 @@ import contextlib
 
 import typer
 
-from cli.common import app, user_errors
+from cli.common import app, reject_dashed, user_errors
 
 _KV = {"allow_extra_args": True, "ignore_unknown_options": True}
 
@@ -30,6 +30,18 @@ def split_args(args: list[str]) -> tuple[str | None, list[str]]:
     return manifest, rest
 
 
+def print_config(cfg) -> None:
+    """The resolved config as YAML, in the manifest's own layout (it loads back as a manifest)."""
+    import json
+
+    import yaml
+
+    typer.echo(yaml.safe_dump(json.loads(json.dumps(cfg.to_dict())), sort_keys=False).rstrip())
+
+
+PRINT_CONFIG_HELP = "Print the resolved manifest (the manifest, the preset and every key=value applied) as YAML and exit."
+
+
 @app.command("train", context_settings=_KV)
 @user_errors
 def train(
@@ -39,6 +51,7 @@ def train(
         "the manifest (e.g. finetune.steps=2000 preset=tiny device=cuda).",
     ),
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),
+    show: bool = typer.Option(False, "--print-config", help=PRINT_CONFIG_HELP),
 ) -> None:
     """Train one stage (or all) of an experiment. Runs resume from their last checkpoint; a
     finished stage is reused. Both need the run's settings unchanged (its config.json): a
@@ -49,6 +62,7 @@ def train(
     from lpstrain.runs import replace_changed_runs
     from lpstrain.stages import run_stage
 
+    reject_dashed(args or [], "train")
     manifest, rest = split_args(args or [])
     stage = None
     kv = []
@@ -57,9 +71,12 @@ def train(
             stage = a.split("=", 1)[1]
         else:
             kv.append(a)
-    if stage is None:
+    if stage is None and not show:
         raise LpsError("lps train needs stage=pretrain|policy|select|finetune|value|all")
     cfg = load_config(manifest, kv)
+    if show:
+        print_config(cfg)
+        return
     with replace_changed_runs() if force else contextlib.nullcontext():
         for run_dir in run_stage(stage, cfg):
             typer.echo(f"{run_dir}")
@@ -75,6 +92,7 @@ def eval_cmd(
         "eval.* keys. split=dev (the default) or split=test (frozen episodes, for reported tables only). "
         "Finished (method, seed) results are reused; workers=N runs N at a time.",
     ),
+    show: bool = typer.Option(False, "--print-config", help=PRINT_CONFIG_HELP),
 ) -> None:
     """Closed-loop evaluation in robosuite: success rates per method over seeds of the dev (or
     test) episodes at the task's standard horizon, a results table, a bar plot and rollout
@@ -82,10 +100,14 @@ def eval_cmd(
     from lpstrain.config import load_config
     from lpstrain.evaluate import evaluate
 
+    reject_dashed(args or [], "eval")
     manifest, rest = split_args(args or [])
     short = {"methods", "episodes", "seeds", "num_plans", "workers", "split"}
     kv = [f"eval.{a}" if a.split("=", 1)[0] in short else a for a in rest]
     cfg = load_config(manifest, kv)
+    if show:
+        print_config(cfg)
+        return
     evaluate(cfg)
     out = cfg.run_dir("eval")
     typer.echo((out / "results.md").read_text())
@@ -107,6 +129,7 @@ def experiment(
     from lpstrain.experiment import run_experiment
     from lpstrain.runs import replace_changed_runs
 
+    reject_dashed(args or [], "experiment")
     with replace_changed_runs() if force else contextlib.nullcontext():
         out = run_experiment(manifest, list(args or []))
     typer.echo((out / "results.md").read_text())
@@ -123,6 +146,8 @@ def quickstart(
     compute flow, train all stages, evaluate BC vs LPS, print the table. About 10 minutes on 2
     CPU cores; re-running resumes."""
     from lpstrain.quickstart import run_quickstart
+
+    reject_dashed(args or [], "quickstart")
 
     typer.echo("lps quickstart: collect demos, flow, pretrain, policy, finetune, value, evaluation.")
     typer.echo("This takes about 10 minutes on 2 idle CPU cores (up to 20 on a busy machine, less with a GPU). Re-running resumes.")

@@ -37,6 +37,7 @@ once per env, so one env serves many episodes.
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Sequence
 from typing import Any
@@ -94,13 +95,34 @@ def _ensure_gl_backend() -> None:
             gl_context.GLContext = EGLContext
 
 
-def _import_robosuite():
-    import logging
+# What robosuite 1.5 logs on every import, none of it actionable for lps: it has no private
+# macros file, no robosuite_models (extra robots) and no mink whole-body IK (GR1 humanoid).
+_IMPORT_NOTICES = (
+    "No private macro file found",
+    "It is recommended to use a private macro file",
+    "To setup, run:",
+    "Could not import robosuite_models",
+    "Could not load the mink-based whole-body IK",
+)
 
-    # robosuite logs warnings about optional packages on import; they are not actionable here
-    logging.getLogger("robosuite_logs").setLevel(logging.ERROR)
+
+class _DropImportNotices(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (record.levelno == logging.WARNING and str(record.msg).startswith(_IMPORT_NOTICES))
+
+
+def import_robosuite():
+    """``import robosuite`` without its import-time notices (see ``_IMPORT_NOTICES``) and its
+    INFO lines ("Loading controller configuration from ..."); its other warnings and errors
+    still show. robosuite configures its logger ("robosuite_logs", level INFO) while it is
+    being imported, so the notices are dropped by a filter set before the import, and the
+    level is raised after it."""
+    logger = logging.getLogger("robosuite_logs")
+    if not any(isinstance(f, _DropImportNotices) for f in logger.filters):
+        logger.addFilter(_DropImportNotices())
     import robosuite
 
+    logger.setLevel(max(logger.level, logging.WARNING))
     return robosuite
 
 
@@ -126,7 +148,7 @@ class SimEnv:
         control_freq: int,
     ):
         check_task_robot(task, robot)
-        suite = _import_robosuite()
+        suite = import_robosuite()
         import mujoco
         from robosuite.controllers import load_composite_controller_config
 

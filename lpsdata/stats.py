@@ -54,11 +54,11 @@ def get_stats(ds: Dataset, key: str) -> dict[str, Any]:
     when they are older than the data."""
     stats = ds.attrs.get("stats") or {}
     if key not in stats:
-        raise LpsError(f"dataset {ds.name!r} has no statistics for {key!r}: run `lps stats {ds.store.path} --dataset {ds.name}`")
+        raise LpsError(f"dataset {ds.name!r} has no statistics for {key!r}: run `lps stats --store {ds.store.path} --dataset {ds.name}`")
     if ds.attrs.get("stats_frames") != ds.num_frames:
         raise LpsError(
             f"dataset {ds.name!r}: statistics were computed on {ds.attrs.get('stats_frames')} frames, "
-            f"the dataset now has {ds.num_frames}: run `lps stats {ds.store.path} --dataset {ds.name}`"
+            f"the dataset now has {ds.num_frames}: run `lps stats --store {ds.store.path} --dataset {ds.name}`"
         )
     return stats[key]
 

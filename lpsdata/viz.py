@@ -1,5 +1,6 @@
-"""Pictures and videos: the optical-flow colour wheel, flow legends, episode strips, and writing
-PNG / MP4 / GIF files. Every image here is ``(H, W, 3)`` uint8 RGB; videos are ``(T, H, W, 3)``.
+"""Pictures and videos: the optical-flow colour wheel, flow legends, episode strips, captioned
+evaluation frames, the open-loop prediction figure, and writing PNG / MP4 (H.264) / GIF files.
+Every image here is ``(H, W, 3)`` uint8 RGB; videos are ``(T, H, W, 3)``.
 
 Flow colour coding: the Middlebury coding of Baker et al., "A Database and Evaluation
 Methodology for Optical Flow" (IJCV 2011): the direction of a flow vector picks the hue on a
@@ -14,9 +15,11 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
+from fractions import Fraction
 from pathlib import Path
 
+import av
 import cv2
 import numpy as np
 
@@ -84,6 +87,15 @@ def flow_to_color(flow: np.ndarray, max_flow: float | None = None) -> np.ndarray
 # ---------------------------------------------------------------------------------- drawing
 def put_text(img: np.ndarray, text: str, xy: tuple[int, int], scale: float = 0.4, color=(0, 0, 0)) -> np.ndarray:
     """Draw ``text`` with its baseline-left at ``xy`` (in place; returns ``img``)."""
+    cv2.putText(img, text, xy, cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
+    return img
+
+
+def put_label(img: np.ndarray, text: str, xy: tuple[int, int], scale: float = 0.35,
+              color=(255, 255, 255), outline=(0, 0, 0)) -> np.ndarray:
+    """Text readable on any background (white flow cells, dark frames): ``color`` over a
+    2 px ``outline``. In place; returns ``img``."""
+    cv2.putText(img, text, xy, cv2.FONT_HERSHEY_SIMPLEX, scale, outline, 3, cv2.LINE_AA)
     cv2.putText(img, text, xy, cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
     return img
 
@@ -167,7 +179,7 @@ def episode_strip(frames: np.ndarray, max_frames: int = 8, factor: int = 1, labe
     for j, i in enumerate(idx):
         tile = upscale(np.ascontiguousarray(frames[i]), factor).copy()
         if labels is not None:
-            put_text(tile, labels[j], (3, 12), 0.35, (255, 255, 255))
+            put_label(tile, labels[j], (3, 12), 0.35)
         tiles.append(tile)
     return hstack(tiles)
 
@@ -216,6 +228,91 @@ def flow_video_frames(frames: np.ndarray, flow: np.ndarray, title: str = "", max
     return np.stack(out)
 
 
+# ---------------------------------------------------------------------------------- evaluation frames
+CAPTION_SCALE = 0.5
+CAPTION_LINE = 20  # pixels per caption line at CAPTION_SCALE
+
+
+def caption_frame(frame: np.ndarray, lines: Sequence[str], min_height: int = 256, band_lines: int = 3,
+                  scores: np.ndarray | None = None, chosen: int | None = None) -> np.ndarray:
+    """An evaluation video frame: ``frame`` (camera images side by side) enlarged by an integer
+    factor (nearest neighbour) to at least ``min_height`` pixels, under a dark band holding
+    ``band_lines`` lines of white text (``lines``, at most that many) and, when ``scores`` is
+    given, a strip of one bar per sampled plan (height: its score between the lowest and the
+    highest) with the ``chosen`` plan in yellow. Every frame of a video gets the same size for
+    the same input size, whatever its text."""
+    img = upscale(np.ascontiguousarray(frame), display_factor(frame.shape[0], min_height))
+    w = img.shape[1]
+    strip = 18 if scores is not None else 0
+    band = np.full((band_lines * CAPTION_LINE + 6 + strip, w, 3), 24, np.uint8)
+    for i, line in enumerate(list(lines)[:band_lines]):
+        put_text(band, line, (6, (i + 1) * CAPTION_LINE), CAPTION_SCALE, (255, 255, 255))
+    if scores is not None and len(scores):
+        sc = np.asarray(scores, np.float64)
+        lo, hi = float(sc.min()), float(sc.max())
+        y1, y0 = band.shape[0] - 3, band.shape[0] - strip
+        bw = max(1, min(8, (w - 12) // len(sc)))
+        for k, v in enumerate(sc):
+            top = y1 - int(round((v - lo) / (hi - lo) * (y1 - y0))) if hi > lo else y0
+            x = 6 + k * bw
+            col = (255, 210, 0) if k == chosen else (140, 140, 140)
+            band[top : y1 + 1, x : x + max(1, bw - 1)] = col
+    return np.concatenate([band, img], 0)
+
+
+# ---------------------------------------------------------------------------------- open-loop figure
+ERROR_MAX = 0.5  # |imagined - truth| (pixels in [0, 1]) drawn at the top of the colour map
+
+
+def error_map(pred: np.ndarray, truth: np.ndarray, vmax: float = ERROR_MAX) -> np.ndarray:
+    """Per-pixel ``|pred - truth|`` (channel mean, uint8 images) as an inferno-coloured image:
+    black is exact, yellow-white is ``vmax`` or more."""
+    err = np.abs(pred.astype(np.float32) - truth.astype(np.float32)).mean(-1) / 255.0
+    gray = np.clip(err / vmax * 255, 0, 255).astype(np.uint8)
+    return cv2.applyColorMap(gray, cv2.COLORMAP_INFERNO)[..., ::-1].copy()
+
+
+def open_loop_figure(context: np.ndarray, truth: np.ndarray, pred: np.ndarray, title: str = "",
+                     min_tile: int = 64) -> np.ndarray:
+    """One window of an open-loop prediction: three labelled rows, ``truth`` (the ``C``
+    context frames the model filtered, then the ``H`` real frames that followed), ``imagined``
+    (the model's ``H`` frames, imagined from the last context state with the real actions) and
+    ``|error|`` (:func:`error_map`, with each step's image MSE written on it); columns
+    labelled ``t-C+1 .. t`` (context) and ``+1 .. +H``.
+
+    context ``(C, S, S, 3)``, truth and pred ``(H, S, S, 3)``, uint8."""
+    assert truth.shape == pred.shape and context.shape[1:] == truth.shape[1:], (context.shape, truth.shape, pred.shape)
+    f = display_factor(truth.shape[1], min_tile)
+    ctx = [upscale(c, f) for c in context]
+    tru = [upscale(t, f) for t in truth]
+    prd = [upscale(p, f) for p in pred]
+    mse = ((pred.astype(np.float32) - truth.astype(np.float32)) / 255.0) ** 2
+    err = []
+    for k in range(len(pred)):
+        tile = upscale(error_map(pred[k], truth[k]), f)
+        err.append(put_label(tile, f"{mse[k].mean():.3f}", (2, tile.shape[0] - 4), 0.33))
+    blank = np.full_like(tru[0], 235)
+    C, H = len(ctx), len(tru)
+    gap = 2
+
+    def row(label: str, left: list[np.ndarray], right: list[np.ndarray]) -> np.ndarray:
+        name = np.full((right[0].shape[0], 64, 3), 255, np.uint8)
+        put_text(name, label, (3, name.shape[0] // 2 + 4), 0.38)
+        return hstack([name, hstack(left, gap), hstack(right, gap)], gap=8)
+
+    rows = [row("truth", ctx, tru), row("imagined", [blank] * C, prd), row("|error|", [blank] * C, err)]
+    tw = tru[0].shape[1] + gap
+    head = np.full((16, rows[0].shape[1], 3), 255, np.uint8)
+    for k in range(C):
+        put_text(head, "t" if k == C - 1 else f"t-{C - 1 - k}", (64 + 8 + k * tw + 2, 12), 0.33)
+    x0 = 64 + 8 + C * tw - gap + 8
+    for k in range(H):
+        put_text(head, f"+{k + 1}", (x0 + k * tw + 2, 12), 0.33)
+    top = title_bar(f"{title}   context {C} | imagined {H}   |error| colour: 0 .. {ERROR_MAX} (MSE written)"
+                    if title else f"context {C} | imagined {H}", rows[0].shape[1])
+    return vstack([top, head, *rows], gap=2)
+
+
 # ---------------------------------------------------------------------------------- files
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 VIDEO_SUFFIXES = (".mp4", ".gif", ".avi")
@@ -232,41 +329,65 @@ def write_image(img: np.ndarray, path: str | os.PathLike) -> Path:
     return path
 
 
-def write_video(frames: np.ndarray | Sequence[np.ndarray], path: str | os.PathLike, fps: float = 10.0) -> Path:
-    """Write ``(T, H, W, 3)`` uint8 RGB frames as ``.mp4`` (MPEG-4 part 2, which OpenCV's wheel
-    encodes; H.264 is not available there), ``.avi`` (MJPG) or ``.gif`` (Pillow, looping).
+def write_video(frames: np.ndarray | Iterable[np.ndarray], path: str | os.PathLike, fps: float = 10.0) -> Path:
+    """Write ``(T, H, W, 3)`` uint8 RGB frames (an array or any iterable, encoded as they come)
+    as ``.mp4`` (H.264, yuv420p: what browsers, VS Code and every player show), ``.avi``
+    (Motion JPEG) or ``.gif`` (Pillow, looping).
 
-    Frames are padded to even sizes (MPEG-4 needs them). The file appears whole or not at all:
-    it is written under a temporary name and renamed."""
+    Frames are padded with black to even sizes (yuv420p needs them). The file appears whole or
+    not at all: it is written under a temporary name and renamed."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in VIDEO_SUFFIXES:
         raise LpsError(f"{path}: video files must end in {', '.join(VIDEO_SUFFIXES)}")
-    frames = [np.asarray(f) for f in frames]
-    if not frames:
-        raise LpsError(f"{path}: no frames to write")
-    h, w = frames[0].shape[:2]
-    if any(f.shape != frames[0].shape or f.dtype != np.uint8 or f.ndim != 3 or f.shape[2] != 3 for f in frames):
-        raise ValueError("write_video needs frames of one shape (H, W, 3), dtype uint8")
     if fps <= 0:
         raise LpsError(f"fps must be > 0, not {fps}")
+    it = iter(frames)
+    first = next(it, None)
+    if first is None:
+        raise LpsError(f"{path}: no frames to write")
+    first = np.asarray(first)
+
+    def checked(f: np.ndarray) -> np.ndarray:
+        f = np.asarray(f)
+        if f.shape != first.shape or f.dtype != np.uint8 or f.ndim != 3 or f.shape[2] != 3:
+            raise ValueError("write_video needs frames of one shape (H, W, 3), dtype uint8")
+        return f
+
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp{suffix}")
-    if suffix == ".gif":
-        from PIL import Image
+    try:
+        if suffix == ".gif":
+            from PIL import Image
 
-        imgs = [Image.fromarray(f) for f in frames]
-        imgs[0].save(tmp, save_all=True, append_images=imgs[1:], duration=max(1, round(1000 / fps)), loop=0)
-    else:
-        he, we = h + h % 2, w + w % 2
-        fourcc = cv2.VideoWriter_fourcc(*("mp4v" if suffix == ".mp4" else "MJPG"))
-        vw = cv2.VideoWriter(str(tmp), fourcc, float(fps), (we, he))
-        if not vw.isOpened():
-            raise LpsError(f"{path}: OpenCV could not open a {suffix} writer")
-        try:
-            for f in frames:
-                vw.write(np.ascontiguousarray(pad_to(f, he, we, 0)[..., ::-1]))
-        finally:
-            vw.release()
+            imgs = [Image.fromarray(checked(f)) for f in [first, *it]]
+            imgs[0].save(tmp, save_all=True, append_images=imgs[1:], duration=max(1, round(1000 / fps)), loop=0)
+        else:
+            _encode(tmp, (checked(f) for f in [first, *it]), first.shape[0], first.shape[1], fps, suffix)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     os.replace(tmp, path)
     return path
+
+
+def _encode(tmp: Path, frames: Iterable[np.ndarray], h: int, w: int, fps: float, suffix: str) -> None:
+    """PyAV encoder: H.264 yuv420p in mp4 (moov atom first, so browsers play while loading) or
+    Motion JPEG in avi."""
+    he, we = h + h % 2, w + w % 2
+    options = {"movflags": "+faststart"} if suffix == ".mp4" else {}
+    with av.open(str(tmp), mode="w", options=options) as container:
+        if suffix == ".mp4":
+            stream = container.add_stream("h264", rate=Fraction(fps).limit_denominator(1001))
+            stream.pix_fmt = "yuv420p"
+            stream.options = {"crf": "18", "preset": "medium"}  # sharp text and edges on sim frames
+        else:
+            stream = container.add_stream("mjpeg", rate=Fraction(fps).limit_denominator(1001))
+            stream.pix_fmt = "yuvj420p"
+        stream.width, stream.height = we, he
+        for f in frames:
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(pad_to(f, he, we, 0)), format="rgb24")
+            for packet in stream.encode(frame):
+                container.mux(packet)
+        for packet in stream.encode():
+            container.mux(packet)

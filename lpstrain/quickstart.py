@@ -72,7 +72,7 @@ def run_quickstart(out: str | Path = "runs/quickstart", overrides: list[str] | N
     ev = cfg.run_dir("eval")
     log((ev / "results.md").read_text())
     log(f"done in {(time.time() - t0) / 60:.1f} min. Artifacts:")
-    log(f"  store:        {store}   (lps info {store})")
+    log(f"  store:        {store}   (lps info --store {store})")
     log(f"  runs:         {out / 'runs' / cfg.name}/<stage>/ (config.json, metrics.jsonl + TensorBoard events, checkpoints/)")
     log(f"  results:      {ev / 'results.md'}, {ev / 'results.json'}, {ev / 'success.png'}")
     log(f"  videos:       {ev / 'videos'}")

@@ -50,8 +50,10 @@ CONTROLLER_FROM_FILE = "BASIC/OSC_POSE"
 
 def _versions() -> dict[str, str]:
     import mujoco
-    import robosuite
 
+    from lpsdata.sim import import_robosuite
+
+    robosuite = import_robosuite()
     return {"robosuite": robosuite.__version__, "mujoco": mujoco.__version__}
 
 
@@ -120,7 +122,7 @@ def collect_robosuite(
     episodes: int = 100,
     dataset: str | None = None,
     cameras: Sequence[str] = ("agentview", "robot0_eye_in_hand"),
-    image_size: int = 84,
+    image_size: int | tuple[int, int] = 84,
     seed: int = 0,
     horizon: int | None = None,
     control_freq: int = 20,
@@ -153,7 +155,7 @@ def collect_robosuite(
         raise LpsError(f"no scripted expert for {task}/{robot}: robots with one are {', '.join(EXPERT_TASKS[task])}")
     if episodes < 1:
         raise LpsError(f"--episodes must be >= 1, got {episodes}")
-    if image_size < 8:
+    if min((image_size, image_size) if isinstance(image_size, int) else image_size) < 8:
         raise LpsError(f"--image-size must be >= 8, got {image_size}")
     check_image_size(image_size)
     name = check_name("dataset", dataset or default_dataset_name(task, robot))
@@ -333,7 +335,7 @@ def ingest_robosuite(
     store_path: str | Path,
     dataset: str | None = None,
     cameras: Sequence[str] | None = None,
-    image_size: int | None = None,
+    image_size: int | tuple[int, int] | None = None,
     flip: bool = True,
     progress: bool = True,
     use_model_file: bool = True,
@@ -453,7 +455,7 @@ def _ingest_robomimic(path, store_path, name, info, cameras, image_size, flip, p
         for c in cams[1:]:
             if shapes[f"{c}_image"][0][:2] != (h, w) and image_size is None:
                 raise LpsError(f"{path}: cameras have different sizes; pass --image-size")
-        size = (image_size, image_size) if image_size else (h, w)
+        size = ((image_size, image_size) if isinstance(image_size, int) else tuple(image_size)) if image_size else (h, w)
         has_proprio = all(k in shapes for k in ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"))
         gdim = shapes["robot0_gripper_qpos"][0][0] if has_proprio else 0
         has_state = shapes["states"] is not None
