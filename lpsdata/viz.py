@@ -92,10 +92,16 @@ def put_text(img: np.ndarray, text: str, xy: tuple[int, int], scale: float = 0.4
 
 
 def put_label(img: np.ndarray, text: str, xy: tuple[int, int], scale: float = 0.35,
-              color=(255, 255, 255), outline=(0, 0, 0)) -> np.ndarray:
-    """Text readable on any background (white flow cells, dark frames): ``color`` over a
-    2 px ``outline``. In place; returns ``img``."""
-    cv2.putText(img, text, xy, cv2.FONT_HERSHEY_SIMPLEX, scale, outline, 3, cv2.LINE_AA)
+              color=(255, 255, 255), band=(0, 0, 0), alpha: float = 0.6) -> np.ndarray:
+    """Text readable on any background (white flow cells, dark frames): ``color`` on a dark
+    band (``band`` blended at ``alpha``) just around it. Baseline-left at ``xy``; in place;
+    returns ``img``."""
+    (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+    x, y = xy
+    y0, y1 = max(0, y - th - 2), min(img.shape[0], y + base)
+    x0, x1 = max(0, x - 2), min(img.shape[1], x + tw + 2)
+    region = img[y0:y1, x0:x1].astype(np.float32)
+    img[y0:y1, x0:x1] = (region * (1 - alpha) + np.asarray(band, np.float32) * alpha).astype(np.uint8)
     cv2.putText(img, text, xy, cv2.FONT_HERSHEY_SIMPLEX, scale, color, 1, cv2.LINE_AA)
     return img
 
@@ -234,20 +240,22 @@ CAPTION_LINE = 20  # pixels per caption line at CAPTION_SCALE
 
 
 def caption_frame(frame: np.ndarray, lines: Sequence[str], min_height: int = 256, band_lines: int = 3,
-                  scores: np.ndarray | None = None, chosen: int | None = None) -> np.ndarray:
+                  scores: np.ndarray | None = None, chosen: int | None = None,
+                  score_strip: bool | None = None) -> np.ndarray:
     """An evaluation video frame: ``frame`` (camera images side by side) enlarged by an integer
     factor (nearest neighbour) to at least ``min_height`` pixels, under a dark band holding
     ``band_lines`` lines of white text (``lines``, at most that many) and, when ``scores`` is
     given, a strip of one bar per sampled plan (height: its score between the lowest and the
-    highest) with the ``chosen`` plan in yellow. Every frame of a video gets the same size for
-    the same input size, whatever its text."""
+    highest) with the ``chosen`` plan in yellow. ``score_strip`` keeps the strip's room on
+    frames without scores (default: only when ``scores`` is given), so that every frame of a
+    video has the same size."""
     img = upscale(np.ascontiguousarray(frame), display_factor(frame.shape[0], min_height))
     w = img.shape[1]
-    strip = 18 if scores is not None else 0
+    strip = 18 if (scores is not None if score_strip is None else score_strip) else 0
     band = np.full((band_lines * CAPTION_LINE + 6 + strip, w, 3), 24, np.uint8)
     for i, line in enumerate(list(lines)[:band_lines]):
         put_text(band, line, (6, (i + 1) * CAPTION_LINE), CAPTION_SCALE, (255, 255, 255))
-    if scores is not None and len(scores):
+    if strip and scores is not None and len(scores):
         sc = np.asarray(scores, np.float64)
         lo, hi = float(sc.min()), float(sc.max())
         y1, y0 = band.shape[0] - 3, band.shape[0] - strip

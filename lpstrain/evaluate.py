@@ -107,9 +107,9 @@ def steering_planner(method: str, cfg, policy, device):
             raise LpsError(f"the world model sees camera {wm.camera!r}, which the evaluation env does not render")
         steering.observe(obs[cam], action)
 
-    def plan(history: dict[str, np.ndarray], gen: torch.Generator) -> np.ndarray:
+    def plan(history: dict[str, np.ndarray], gen: torch.Generator):
         steering.generator = gen
-        return steering.plan(history).plan
+        return steering.plan(history)  # the Decision: its plan is executed, its scores captioned on videos
 
     return plan, observe, steering.reset
 

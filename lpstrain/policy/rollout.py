@@ -4,6 +4,10 @@ Each episode resets the env with its own seed, keeps the last ``obs_horizon`` ob
 asks the policy for a plan, executes its first ``action_horizon`` actions open-loop and
 replans, until the task succeeds or ``max_steps`` is reached. The eval stage reuses
 :func:`rollout_policy` and :func:`run_episode` with other planners.
+
+Videos show the camera images enlarged to at least 256 px high under a caption: method, seed,
+episode and outcome, the step, and for a steering planner the chosen plan, its value, the best
+and mean of the ``B`` plans' values and a bar per plan (:func:`lpsdata.viz.caption_frame`).
 """
 
 from __future__ import annotations
@@ -12,17 +16,25 @@ import json
 from collections import deque
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
 from lpsdata.errors import LpsError
-from lpsdata.viz import write_video
+from lpsdata.viz import caption_frame, write_video
 
-Planner = Callable[[dict[str, np.ndarray], torch.Generator], np.ndarray]
-"""``(obs history {key: (To, ...)}, generator) -> (n, A)`` actions to execute next."""
+if TYPE_CHECKING:
+    from lpstrain.steering import Decision
+
+Planner = Callable[[dict[str, np.ndarray], torch.Generator], "np.ndarray | Decision"]
+"""``(obs history {key: (To, ...)}, generator) -> (n, A)`` actions to execute next, or a
+steering :class:`lpstrain.steering.Decision` (its ``plan`` is executed; its scores are written
+on the video frames)."""
+
+Caption = tuple[list[str], "np.ndarray | None", "int | None"]
+"""``(text lines, every plan's score or None, chosen plan or None)`` of one video frame."""
 
 Observer = Callable[[dict[str, np.ndarray], "np.ndarray | None"], None]
 """``(obs, action executed before it | None at the episode's first frame)``: sees every frame
@@ -32,6 +44,17 @@ Observer = Callable[[dict[str, np.ndarray], "np.ndarray | None"], None]
 def stack_history(history: deque) -> dict[str, np.ndarray]:
     """A deque of observation dicts -> {key: (To, ...)} arrays."""
     return {k: np.stack([o[k] for o in history]) for k in history[0]}
+
+
+def frame_caption(step: int, max_steps: int, decision: "Decision | None", decisions: int) -> Caption:
+    """The caption of a video frame at ``step``: the step and, under a steering decision, the
+    chosen plan, its value and the best / mean value of the plans it was chosen from."""
+    lines = [f"step {step}/{max_steps}   decision {decisions}"]
+    if decision is None:
+        return lines, None, None
+    sc = np.asarray(decision.scores, np.float64)
+    lines.append(f"plan {decision.best}/{len(sc)}: value {sc[decision.best]:.3f}  (best {sc.max():.3f}, mean {sc.mean():.3f})")
+    return lines, sc, int(decision.best)
 
 
 def run_episode(
@@ -44,10 +67,11 @@ def run_episode(
     frames: list[np.ndarray] | None = None,
     video_cameras: list[str] | None = None,
     observer: Observer | None = None,
+    captions: list[Caption] | None = None,
 ) -> dict[str, Any]:
     """One episode of ``planner`` in ``env`` (a :class:`lpsdata.sim.SimEnv`). Stops at the first
-    success. Returns ``{success, length, seed}``; appends video frames to ``frames`` if given;
-    calls ``observer`` on every frame."""
+    success. Returns ``{success, length, seed}``; appends video frames to ``frames`` if given
+    (and each frame's :func:`frame_caption` to ``captions``); calls ``observer`` on every frame."""
     obs = env.reset(seed=seed)
     if observer is not None:
         observer(obs, None)
@@ -55,14 +79,20 @@ def run_episode(
     gen = generator if generator is not None else torch.Generator().manual_seed(seed)
     steps = 0
     success = bool(env.success())
+    decision, decisions = None, 0
 
     def record(o: dict[str, np.ndarray]) -> None:
         if frames is not None:
             frames.append(np.concatenate([o[f"image_{c}"] for c in (video_cameras or [])], axis=1))
+            if captions is not None:
+                captions.append(frame_caption(steps, max_steps, decision, decisions))
 
     record(obs)
     while not success and steps < max_steps:
-        actions = np.asarray(planner(stack_history(history), gen))
+        out = planner(stack_history(history), gen)
+        decision = out if hasattr(out, "plan") else None
+        decisions += 1
+        actions = np.asarray(decision.plan if decision is not None else out)
         if actions.ndim != 2 or len(actions) == 0:
             raise LpsError(f"planner returned actions of shape {actions.shape}; expected (n, A)")
         for a in actions:
@@ -120,15 +150,21 @@ def rollout_policy(
     for i in bar:
         s = episode_seed(seed, i)
         frames: list[np.ndarray] | None = [] if video_dir is not None and i < videos else None
+        captions: list[Caption] = []
         if on_reset is not None:
             on_reset()
         res = run_episode(env, plan, policy.obs_horizon, s, max_steps, torch.Generator().manual_seed(s),
-                          frames, list(policy.cameras), observer)
+                          frames, list(policy.cameras), observer, captions)
         successes.append(res["success"])
         lengths.append(res["length"])
         seeds.append(s)
         if frames:
-            write_video(frames, Path(video_dir) / f"episode_{i:03d}_{'success' if res['success'] else 'fail'}.mp4", fps=20)
+            outcome = f"success at step {res['length']}" if res["success"] else "fail"
+            head = f"{desc}   episode {i}   {outcome}"
+            strip = any(c[1] is not None for c in captions)
+            write_video((caption_frame(f, [head, *lines], scores=sc, chosen=best, score_strip=strip)
+                         for f, (lines, sc, best) in zip(frames, captions)),
+                        Path(video_dir) / f"episode_{i:03d}_{'success' if res['success'] else 'fail'}.mp4", fps=20)
         bar.set_postfix(success=f"{sum(successes)}/{len(successes)}")
     return {
         "success_rate": float(np.mean(successes)),

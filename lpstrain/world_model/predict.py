@@ -5,7 +5,9 @@ For windows of each held-out target episode the model filters ``context`` real f
 actions; or, for a flow-pretrained model without a normalizer, the flow encoder's actions).
 Written to ``out_dir``:
 
-* ``open_loop.png``: per window a row of real frames above a row of imagined frames.
+* ``open_loop.png``: per window (:func:`lpsdata.viz.open_loop_figure`) three labelled rows:
+  ``truth`` (the context frames the model filtered, then the real frames), ``imagined`` and
+  ``|error|`` (per-pixel error map with each step's MSE).
 * ``open_loop.json``: per-step image MSE (imagined vs real, pixels in [0, 1], at the model's
   image size) and per-step cosine similarity of the imagined feature with the posterior
   feature of the real frames, each averaged over the episodes, plus their means.
@@ -21,6 +23,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from lpsdata import viz
 from lpsdata.errors import LpsError
 from lpsdata.schema import flow_key, image_key
 from lpstrain.world_model.model import WorldModel, to_float_images
@@ -29,7 +32,8 @@ from lpstrain.world_model.model import WorldModel, to_float_images
 @torch.no_grad()
 def open_loop(wm: WorldModel, images: torch.Tensor, actions: torch.Tensor, context: int) -> dict[str, torch.Tensor]:
     """images uint8 (B, C+H, h, w, 3), actions (B, C+H, A) normalized -> per-sample results:
-    ``pred`` (B, H, S, S, 3), ``real`` (B, H, S, S, 3), ``mse`` (B, H), ``cosine`` (B, H)."""
+    ``pred`` (B, H, S, S, 3), ``real`` (B, H, S, S, 3), ``context`` (B, C, S, S, 3) (the real
+    frames filtered, at the model's size S, in [0, 1]), ``mse`` (B, H), ``cosine`` (B, H)."""
     B, L = images.shape[:2]
     horizon = L - context
     if horizon < 1:
@@ -45,9 +49,12 @@ def open_loop(wm: WorldModel, images: torch.Tensor, actions: torch.Tensor, conte
     pred = wm.decode(feat_i).clamp(0, 1).float()
     real = to_float_images(images[:, context:].reshape(-1, *images.shape[2:]), wm.image_size)
     real = real.permute(0, 2, 3, 1).reshape(B, horizon, wm.image_size, wm.image_size, 3)
+    ctx = to_float_images(images[:, :context].reshape(-1, *images.shape[2:]), wm.image_size)
+    ctx = ctx.permute(0, 2, 3, 1).reshape(B, context, wm.image_size, wm.image_size, 3)
     return {
         "pred": pred,
         "real": real,
+        "context": ctx.float(),
         "mse": (pred - real).square().mean((2, 3, 4)),
         "cosine": F.cosine_similarity(feat_i.float(), feat_p.float(), dim=-1),
     }
@@ -99,18 +106,17 @@ def predict_report(
     cos = torch.cat([r["cosine"] for r in results]).mean(0)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    rows = []
     picks = sorted({int(i) for i in np.linspace(0, len(results) - 1, min(max_rows, len(results))).round()})
-    for r in (results[i] for i in picks):
-        rows.append(np.concatenate(list(r["real"][0].cpu().numpy()), 1))
-        rows.append(np.concatenate(list(r["pred"][0].cpu().numpy()), 1))
-    grid = (np.clip(np.concatenate(rows, 0), 0, 1) * 255).astype(np.uint8)
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    def u8(x: torch.Tensor) -> np.ndarray:
+        return (x.clamp(0, 1) * 255).round().to(torch.uint8).cpu().numpy()
 
-    plt.imsave(out / "open_loop.png", grid)
+    blocks = []
+    for i in picks:
+        r, (e, off) = results[i], windows[i]
+        title = f"{ds.name}: episode {e}, frames {off}..{off + length - 1}"
+        blocks.append(viz.open_loop_figure(u8(r["context"][0]), u8(r["real"][0]), u8(r["pred"][0]), title))
+    viz.write_image(viz.vstack(blocks, gap=10), out / "open_loop.png")
     report = {
         "checkpoint": str(info.get("checkpoint")),
         "dataset": ds.name,
@@ -123,7 +129,7 @@ def predict_report(
         "cosine_per_step": [round(float(x), 6) for x in cos],
         "mse_mean": float(mse.mean()),
         "cosine_mean": float(cos.mean()),
-        "grid": {"file": "open_loop.png", "rows": "real, imagined per window", "windows": [windows[i] for i in picks]},
+        "grid": {"file": "open_loop.png", "rows": "truth (context, then real), imagined, |error| per window", "windows": [windows[i] for i in picks]},
     }
     (out / "open_loop.json").write_text(json.dumps(report, indent=2))
     return report
