@@ -239,22 +239,25 @@ CAPTION_SCALE = 0.5
 CAPTION_LINE = 20  # pixels per caption line at CAPTION_SCALE
 
 
-def caption_frame(frame: np.ndarray, lines: Sequence[str], min_height: int = 256, band_lines: int = 3,
+def caption_frame(frame: np.ndarray, lines: Sequence[str], min_height: int = 256, min_width: int = 384, band_lines: int = 3,
                   scores: np.ndarray | None = None, chosen: int | None = None,
                   score_strip: bool | None = None) -> np.ndarray:
     """An evaluation video frame: ``frame`` (camera images side by side) enlarged by an integer
-    factor (nearest neighbour) to at least ``min_height`` pixels, under a dark band holding
+    factor (nearest neighbour) to at least ``min_height`` x ``min_width`` pixels, under a dark band holding
     ``band_lines`` lines of white text (``lines``, at most that many) and, when ``scores`` is
     given, a strip of one bar per sampled plan (height: its score between the lowest and the
     highest) with the ``chosen`` plan in yellow. ``score_strip`` keeps the strip's room on
     frames without scores (default: only when ``scores`` is given), so that every frame of a
     video has the same size."""
-    img = upscale(np.ascontiguousarray(frame), display_factor(frame.shape[0], min_height))
+    factor = max(display_factor(frame.shape[0], min_height), display_factor(frame.shape[1], min_width))
+    img = upscale(np.ascontiguousarray(frame), factor)
     w = img.shape[1]
     strip = 18 if (scores is not None if score_strip is None else score_strip) else 0
     band = np.full((band_lines * CAPTION_LINE + 6 + strip, w, 3), 24, np.uint8)
     for i, line in enumerate(list(lines)[:band_lines]):
-        put_text(band, line, (6, (i + 1) * CAPTION_LINE), CAPTION_SCALE, (255, 255, 255))
+        tw = cv2.getTextSize(line, cv2.FONT_HERSHEY_SIMPLEX, CAPTION_SCALE, 1)[0][0]
+        scale = CAPTION_SCALE * min(1.0, (w - 12) / max(tw, 1))  # a long line on a narrow frame: smaller, not cut
+        put_text(band, line, (6, (i + 1) * CAPTION_LINE), scale, (255, 255, 255))
     if strip and scores is not None and len(scores):
         sc = np.asarray(scores, np.float64)
         lo, hi = float(sc.min()), float(sc.max())
