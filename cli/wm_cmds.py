@@ -13,7 +13,7 @@ from cli.common import user_errors, wm_app
 @user_errors
 def predict(
     run: str = typer.Argument(..., help="A world-model run directory (runs/<exp>/finetune) or a checkpoint directory."),
-    out: str = typer.Option(None, "--out", help="Output directory (default: <run>/predict)."),
+    out: str = typer.Option(None, "--out", "-o", help="Output directory (default: <run>/predict): open_loop.png (truth, imagined and error rows per window) and open_loop.json."),
     context: int = typer.Option(5, "--context", help="Real frames the model filters before imagining."),
     horizon: int = typer.Option(16, "--horizon", help="Imagined steps."),
     episodes: int = typer.Option(None, "--episodes", help="Use only the first N held-out episodes."),
