@@ -7,13 +7,13 @@ from typing import Optional
 
 import typer
 
-from cli.common import flow_app, user_errors
+from cli.common import flow_app, quiet_option, store_option, user_errors
 
 
 @flow_app.command("compute")
 @user_errors
 def compute(
-    store: Path = typer.Option(..., "--store", "-s", help="Path of the store (a .zarr directory)."),
+    store: Path = store_option(),
     dataset: Optional[list[str]] = typer.Option(None, "--dataset", "-d", help="Dataset(s) to process (repeat the option); default: all."),
     camera: Optional[str] = typer.Option(None, "--camera", "-c", help="Camera to process; default: every camera of each dataset."),
     method: str = typer.Option("dis-medium", "--method", "-m", help="Flow method: dis-ultrafast, dis-fast, dis-medium, dis-fine, farneback, tvl1 (needs opencv-contrib-python)."),
@@ -25,7 +25,7 @@ def compute(
         help="KEY=VALUE parameter of the method (repeat the option), e.g. patch_size=8; every method also takes "
              "still_threshold=T (grey levels) and still_radius=R (px): the still-pixel gate, which zeroes the flow "
              "where no pixel within R px changed by more than T (a fixed camera's static scene; off by default)."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    quiet: bool = quiet_option(),
 ) -> None:
     """Compute flow_<camera> for every frame (t -> t+1), resuming where an earlier run stopped.
 
@@ -47,7 +47,7 @@ def compute(
 @flow_app.command("show")
 @user_errors
 def show(
-    store: Path = typer.Option(..., "--store", "-s", help="Path of the store."),
+    store: Path = store_option(),
     dataset: str = typer.Option(..., "--dataset", "-d", help="Dataset name."),
     episode: int = typer.Option(..., "--episode", "-e", help="Episode index (negative counts from the end)."),
     out: Path = typer.Option(..., "--out", "-o", help="Output file: .png/.jpg (frames over their flow) or .mp4/.gif/.avi (a video)."),
