@@ -53,7 +53,7 @@ def frame_caption(step: int, max_steps: int, decision: "Decision | None", decisi
     if decision is None:
         return lines, None, None
     sc = np.asarray(decision.scores, np.float64)
-    lines.append(f"plan {decision.best}/{len(sc)}: value {sc[decision.best]:.3f}  (best {sc.max():.3f}, mean {sc.mean():.3f})")
+    lines.append(f"plan {decision.best}/{len(sc)}: value {sc[decision.best]:.4g}  (best {sc.max():.4g}, mean {sc.mean():.4g})")
     return lines, sc, int(decision.best)
 
 
