@@ -30,13 +30,14 @@ def split_args(args: list[str]) -> tuple[str | None, list[str]]:
     return manifest, rest
 
 
-def print_config(cfg) -> None:
-    """The resolved config as YAML, in the manifest's own layout (it loads back as a manifest)."""
+def print_config(cfg, as_json: bool = False) -> None:
+    """The resolved config as YAML (or JSON), in the manifest's own layout (it loads back as a manifest)."""
     import json
 
     import yaml
 
-    typer.echo(yaml.safe_dump(json.loads(json.dumps(cfg.to_dict())), sort_keys=False).rstrip())
+    plain = json.loads(json.dumps(cfg.to_dict()))
+    typer.echo(json.dumps(plain, indent=2) if as_json else yaml.safe_dump(plain, sort_keys=False).rstrip())
 
 
 PRINT_CONFIG_HELP = "Print the resolved manifest (the manifest, the preset and every key=value applied) as YAML and exit."
@@ -148,7 +149,25 @@ def quickstart(
     from lpstrain.quickstart import run_quickstart
 
     reject_dashed(args or [], "quickstart")
-
     typer.echo("lps quickstart: collect demos, flow, pretrain, policy, finetune, value, evaluation.")
     typer.echo("This takes about 10 minutes on 2 idle CPU cores (up to 20 on a busy machine, less with a GPU). Re-running resumes.")
     run_quickstart(out, list(args or []), log=typer.echo)
+
+
+config_app = typer.Typer(help="Experiment configs: the resolved manifest.", no_args_is_help=True)
+app.add_typer(config_app, name="config")
+
+
+@config_app.command("show", context_settings=_KV)
+@user_errors
+def config_show(
+    args: list[str] = typer.Argument(None, help="manifest=PATH, then key=value overrides, as lps train takes them."),
+    as_json: bool = typer.Option(False, "--json", help="JSON instead of YAML."),
+) -> None:
+    """Print the resolved config (manifest, preset and overrides applied; what every run writes
+    to config.json) and exit. `lps train ... --print-config` prints the same."""
+    from lpstrain.config import load_config
+
+    reject_dashed(args or [], "config show")
+    manifest, rest = split_args(args or [])
+    print_config(load_config(manifest, [a for a in rest if not a.startswith("stage=")]), as_json)

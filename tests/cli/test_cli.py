@@ -233,6 +233,10 @@ def test_print_config_prints_the_resolved_manifest_and_trains_nothing(tmp_path):
     assert load_config(again).to_dict() == load_config(manifest, ["policy.steps=9", "device=cpu"]).to_dict()
     ev = runner.invoke(app, ["eval", f"manifest={manifest}", "episodes=3", "--print-config"])
     assert ev.exit_code == 0 and yaml.safe_load(ev.stdout)["eval"]["episodes"] == 3
+    shown = runner.invoke(app, ["config", "show", f"manifest={manifest}", "policy.steps=9", "device=cpu", "--json"])
+    assert shown.exit_code == 0 and json.loads(shown.stdout) == printed
+    bad = runner.invoke(app, ["config", "show", f"manifest={manifest}", "policy.stepz=9"])
+    assert bad.exit_code == 1 and "unknown key 'policy.stepz'" in bad.stderr
 
 
 @pytest.mark.sim
