@@ -4,16 +4,18 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Optional
 
 import typer
 
-from cli.common import app, fail, user_errors
+from cli.common import app, fail, resolve_store, store_argument, store_option, user_errors
 
 
 @app.command("doctor")
 @user_errors
 def doctor(
-    store: Path = typer.Argument(..., help="Path of the store (a .zarr directory)."),
+    store: Optional[Path] = store_option(required=False),
+    store_pos: Optional[Path] = store_argument(),
     repair: bool = typer.Option(False, "--repair", help="Rebuild a damaged episode_ends from the is_first/is_last flags, drop bad flow chunks (marked for `lps flow compute`), truncate torn writes. Lost source data is reported, never made up."),
     as_json: bool = typer.Option(False, "--json", help="Print the report (findings, per-array digests) as JSON."),
 ) -> None:
@@ -22,7 +24,8 @@ def doctor(
     file. Exits 1 while a problem remains."""
     from lpsdata.doctor import check_store
 
+    store = resolve_store(store, store_pos, "doctor")
     report = check_store(store, repair=repair)
     typer.echo(json.dumps(report.to_json(), indent=2) if as_json else report.summary())
     if not report.ok:
-        fail(f"{store}: {len(report.unrepaired)} problem(s) remain" + ("" if repair else "; try `lps doctor --repair`"))
+        fail(f"{store}: {len(report.unrepaired)} problem(s) remain" + ("" if repair else f"; try `lps doctor --store {store} --repair`"))

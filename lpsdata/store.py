@@ -10,7 +10,7 @@ Write protocol (what makes a crash at any moment leave a valid store):
    kill between growing it and writing the value commits nothing. Its chunks are written in
    order, so the uncommitted part is always fill (zeros): any other value there, an end past
    the arrays' length, or an end whose frame is not flagged ``is_last`` is damage, refused
-   with a message naming ``lps doctor STORE --repair`` (never "repaired" by truncating).
+   with a message naming ``lps doctor --store STORE --repair`` (never "repaired" by truncating).
 
 Zarr's local store writes each chunk file atomically (temp file + rename), so a kill leaves
 every array with whole chunks, some of them longer than ``episode_ends`` says. Opening a store
@@ -103,7 +103,7 @@ class Dataset:
             if problem:
                 raise LpsError(
                     f"{self.store.path}: dataset {self.name!r}: meta/episode_ends is damaged ({problem}); "
-                    f"nothing was changed: run `lps doctor {self.store.path} --repair`"
+                    f"nothing was changed: run `lps doctor --store {self.store.path} --repair`"
                 )
             self._ends = committed_ends(raw)
         return self._ends

@@ -119,11 +119,11 @@ def test_damaged_episode_ends_is_refused_never_truncated_and_doctor_repairs_it(t
             s = Store.open(path, mode=mode)
             s["a"].num_episodes
     assert zarr.open_array(str(path / "datasets/a/data/action"), mode="r").shape[0] == 55  # nothing truncated
-    msg = one_line(runner.invoke(app, ["info", str(path)]))
+    msg = one_line(runner.invoke(app, ["info", "--store", str(path)]))
     assert "lps doctor" in msg
-    res = runner.invoke(app, ["doctor", str(path)])
+    res = runner.invoke(app, ["doctor", "--store", str(path)])
     assert res.exit_code == 1 and "a/meta/episode_ends: damaged commit record" in res.output
-    res = runner.invoke(app, ["doctor", str(path), "--repair"])
+    res = runner.invoke(app, ["doctor", "--store", str(path), "--repair"])
     assert res.exit_code == 0, res.output
     assert "rebuilt from the is_first/is_last flags" in res.output
     assert digests(path) == before  # every episode back, bit for bit
@@ -153,7 +153,7 @@ def test_missing_image_chunk_is_an_error_naming_the_file_not_black_frames(tmp_pa
         FrameReader(chunk.parents[4])[0:40]
     msg = one_line(runner.invoke(app, ["flow", "compute", "--store", str(path), "-q"]))
     assert str(chunk) in msg and "missing chunk" in msg
-    res = runner.invoke(app, ["doctor", str(path)])
+    res = runner.invoke(app, ["doctor", "--store", str(path)])
     assert res.exit_code == 1 and f"a/data/image_agentview chunk {chunk}: missing chunk (episode(s) 0, 1)" in res.output
 
 
@@ -167,7 +167,7 @@ def test_bit_flipped_chunk_is_one_line_naming_the_file(tmp_path):
         with pytest.raises(LpsError, match=rf"{chunk}: corrupt chunk") as e:
             s["a"].episode(0)
     assert "\n" not in str(e.value) and "asyncio" not in str(e.value)
-    res = runner.invoke(app, ["doctor", str(path), "--json"])
+    res = runner.invoke(app, ["doctor", "--store", str(path), "--json"])
     found = json.loads(res.output[: res.output.rindex("}") + 1])["findings"]
     assert [(f["dataset"], f["array"], f["chunk"]) for f in found] == [("a", "data/image_agentview", str(chunk))]
 
@@ -473,19 +473,19 @@ def test_corrupt_meta_chunk_is_reported_by_doctor(tmp_path):
     path = two_datasets(tmp_path / "s.zarr")
     chunk = array_dir(path, "b", "source_id", group="meta") / "c" / "0"
     chunk.unlink()
-    res = runner.invoke(app, ["doctor", str(path)])
+    res = runner.invoke(app, ["doctor", "--store", str(path)])
     assert res.exit_code == 1 and f"b/meta/source_id chunk {chunk}: missing chunk" in res.output
 
 
 def test_doctor_on_a_healthy_store_and_on_a_non_store(tmp_path):
     path = two_datasets(tmp_path / "s.zarr")
-    res = runner.invoke(app, ["doctor", str(path)])
+    res = runner.invoke(app, ["doctor", "--store", str(path)])
     assert res.exit_code == 0 and "ok: 2 dataset(s)" in res.output
-    assert "no such store" in one_line(runner.invoke(app, ["doctor", str(tmp_path / "missing.zarr")]))
+    assert "no such store" in one_line(runner.invoke(app, ["doctor", "--store", str(tmp_path / "missing.zarr")]))
 
 
 def test_damaged_array_metadata_is_one_line(tmp_path):
     path = two_datasets(tmp_path / "s.zarr")
     (path / "datasets/a/data/action/zarr.json").write_text('{"zarr_format": 3, "node_ty')
-    msg = one_line(runner.invoke(app, ["info", str(path)]))
+    msg = one_line(runner.invoke(app, ["info", "--store", str(path)]))
     assert "datasets/a/data/action" in msg or "dataset 'a'" in msg

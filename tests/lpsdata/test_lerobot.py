@@ -59,7 +59,7 @@ def exported(tmp_path_factory):
     root = tmp_path_factory.mktemp("lerobot")
     src = make_source(root / "src.zarr")
     out = root / "lr"
-    r = runner.invoke(app, ["export", "lerobot", str(src), "--dataset", "ds", "--out", str(out), "-q"])
+    r = runner.invoke(app, ["export", "lerobot", "--store", str(src), "--dataset", "ds", "--out", str(out), "-q"])
     assert r.exit_code == 0, r.output
     assert "3 episodes, 36 frames, 2 camera(s) in 2 video file(s)" in r.output
     return src, out
@@ -262,9 +262,9 @@ def test_errors_name_the_file_and_write_nothing(tmp_path, exported):
     assert r.episodes_added == 2 and len(r.skipped) == 1
     assert "holds 9 frames of episode 1, meta/episodes says length 10" in r.skipped[0][1]
 
-    r = runner.invoke(app, ["export", "lerobot", str(store), "--dataset", "short", "--out", str(good)])
+    r = runner.invoke(app, ["export", "lerobot", "--store", str(store), "--dataset", "short", "--out", str(good)])
     assert r.exit_code == 1 and "exists (pass --overwrite" in r.output
-    r = runner.invoke(app, ["export", "lerobot", str(store), "--dataset", "short", "--out", str(tmp_path / "o"), "--vcodec", "mp4v"])
+    r = runner.invoke(app, ["export", "lerobot", "--store", str(store), "--dataset", "short", "--out", str(tmp_path / "o"), "--vcodec", "mp4v"])
     assert r.exit_code == 1 and "--vcodec 'mp4v'" in r.output
     odd = tmp_path / "odd.zarr"
     spec = make_spec("odd", image_size=15)

@@ -150,7 +150,7 @@ def test_export_ingest_round_trip(tmp_path):
             ds.append_episode(ep)
     out = tmp_path / "exp.hdf5"
     runner = CliRunner()
-    r = runner.invoke(app, ["export", "robomimic", str(src), "--dataset", "exp", "--out", str(out), "--no-model-file"])
+    r = runner.invoke(app, ["export", "robomimic", "--store", str(src), "--dataset", "exp", "--out", str(out), "--no-model-file"])
     assert r.exit_code == 0, r.output
     with h5py.File(out) as f:
         assert sorted(f["data"].keys()) == ["demo_0", "demo_1"]
@@ -158,7 +158,7 @@ def test_export_ingest_round_trip(tmp_path):
         assert sorted(f["mask"].keys()) == ["train", "valid"]
         assert f["data/demo_0/obs/agentview_image"].shape == (7, 16, 16, 3)
         assert json.loads(f["data"].attrs["env_args"])["env_name"] == "Lift"
-    r = runner.invoke(app, ["export", "robomimic", str(src), "--dataset", "exp", "--out", str(out), "--no-model-file"])
+    r = runner.invoke(app, ["export", "robomimic", "--store", str(src), "--dataset", "exp", "--out", str(out), "--no-model-file"])
     assert r.exit_code == 1 and "exists" in r.output
     back = tmp_path / "back.zarr"
     r = runner.invoke(app, ["ingest", "robosuite", str(out), "--store", str(back), "--dataset", "back", "-q"])
