@@ -45,6 +45,7 @@ EXPERT_TASKS = {
     # The Robotiq 85 (UR5e, Kinova3) closes on the can but it slips out when lifted (its
     # pads hold edges, not curved faces): no expert for those two yet.
     "PickPlaceCan": ("Panda", "IIWA"),
+    "NutAssemblySquare": ("Panda", "IIWA", "UR5e", "Kinova3"),
 }
 
 
@@ -56,6 +57,7 @@ class GripperProfile:
     yaw_offset: float
     grasp_dz: float
     close_steps: int
+    handle_dz: float = 0.008  # grasp height above a flat handle's centre (NutAssemblySquare)
 
 
 GRIPPERS = {
@@ -209,17 +211,22 @@ class _Phased(Expert):
             elif kind == "gripper":
                 if self.steps_in_phase < ph["steps"]:
                     self.steps_in_phase += 1
-                    a, _ = self.track(ph["target"](), ph["yaw"], ph["gripper"], 1.0)
+                    a, _ = self.track(ph["target"](), self._yaw(ph), ph["gripper"], 1.0)
                     self.quiet = True  # no hand tremor while the fingers close
                     return a
             else:  # move
-                a, reached = self.track(ph["target"](), ph["yaw"], ph["gripper"], ph["tol"])
+                a, reached = self.track(ph["target"](), self._yaw(ph), ph["gripper"], ph["tol"])
                 limit = ph.get("max_steps", 80)
                 if not reached and self.steps_in_phase < limit:
                     self.steps_in_phase += 1
                     return a
             self.i += 1
             self.steps_in_phase = 0
+
+    @staticmethod
+    def _yaw(ph: dict) -> float:
+        """A phase's gripper yaw: a number, or a function of the current state (closed loop)."""
+        return ph["yaw"]() if callable(ph["yaw"]) else ph["yaw"]
 
     def _hold(self, ph: dict) -> np.ndarray:
         a = np.zeros(7)
@@ -315,10 +322,106 @@ class PickPlaceCanExpert(_Phased):
         return phases
 
 
+class NutAssemblySquareExpert(_Phased):
+    """Pick the square nut by its handle, carry it over the square peg turned so that its hole
+    lines up with the peg (a quarter-turn symmetry), lower it down the peg, let go, back off.
+
+    The fingers close across the handle's width (the gripper's closing axis along the nut's y
+    axis). Over the peg the hand is steered by the nut's own position and yaw (closed loop), as a
+    teleoperator watches the nut, not the hand."""
+
+    HANDLE_PERIOD = np.pi  # the handle is held across its width, either way round
+
+    def nut(self) -> tuple[np.ndarray, float]:
+        env = self.env.raw
+        body = env.obj_body_id[env.nuts[env.nut_id].name]
+        return np.array(self.sim.data.body_xpos[body]), _yaw_of_quat_wxyz(np.array(self.sim.data.body_xquat[body]))
+
+    def build(self) -> list[dict]:
+        env, r = self.env.raw, self.rng
+        site = env.object_site_ids[env.nut_id]
+        _, nut_yaw = self.nut()
+        yaw = self.grasp_yaw(nut_yaw + np.pi / 2, self.HANDLE_PERIOD)
+        # the handle is 2 cm thick and lies on the table: hold it a little above its centre
+        offset = np.r_[r.normal(0, 0.002, 2), self.grip.handle_dz + r.uniform(-0.002, 0.002)]
+        hover_dz = r.uniform(0.05, 0.12)
+
+        # The nut is placed a little above the table and settles during the first steps: the
+        # hand follows the handle where it is now.
+        out = r.uniform(0.006, 0.014)  # towards the handle's end: the fingers clear the ring
+
+        def handle(dz: float = 0.0):
+            def target() -> np.ndarray:
+                _, ny = self.nut()
+                return (np.array(self.sim.data.site_xpos[site]) + offset
+                        + np.r_[out * np.cos(ny), out * np.sin(ny), dz])
+            return target
+
+        held: list[np.ndarray] = []
+
+        def grasp() -> np.ndarray:
+            if not held:  # fixed once the fingers start closing
+                held.append(handle()())
+            return held[0]
+
+        peg = np.array(self.sim.data.body_xpos[env.peg1_body_id])
+        table_z = float(env.table_offset[2])
+        carry_dz = r.uniform(0.17, 0.22)  # nut above the table: clears the peg's top (+0.13)
+        above_dz = r.uniform(0.16, 0.19)
+        release_dz = r.uniform(0.035, 0.05)  # let go once the nut is low on the peg
+        aim = r.normal(0, 0.002, 2)
+
+        def nut_goal(dz: float):
+            # the hand target that brings the nut's centre to (peg + aim, table + dz)
+            def target() -> np.ndarray:
+                pos, _ = self.nut()
+                goal = np.r_[peg[:2] + aim, table_z + dz]
+                return self.eef_pos() + (goal - pos)
+            return target
+
+        def square_yaw() -> float:
+            # Turn the nut square to the peg, its handle pointing back or sideways: with the
+            # handle on the far side the hand would have to reach past the peg, at the edge of
+            # the arms' workspace.
+            _, ny = self.nut()
+            turn = min((_wrap(c - ny, 2 * np.pi) for c in (np.pi / 2, np.pi, -np.pi / 2)), key=abs)
+            return self.eef_yaw() + turn
+
+        def lifted() -> np.ndarray:
+            return np.r_[grasp()[:2], table_z + carry_dz + offset[2]]
+        retreat_at: list[np.ndarray] = []
+        rise = r.uniform(0.08, 0.14)
+
+        def retreat() -> np.ndarray:
+            if not retreat_at:
+                retreat_at.append(self.eef_pos() + np.r_[0, 0, rise])
+            return retreat_at[0]
+
+        start = self.eef_pos()
+        hover0 = handle(hover_dz)()
+        phases = [self.move(p, yaw, -1.0, tol=0.03) for p in self.via_point(start, hover0)]
+        phases += [self.move(handle(hover_dz), yaw, -1.0, tol=0.015)]
+        phases += self.pause_phase(-1.0)
+        phases += [self.move(handle(), yaw, -1.0, tol=0.005, max_steps=60)]
+        phases += [{"kind": "gripper", "steps": self.grip.close_steps + int(r.integers(0, 8)),
+                    "target": grasp, "yaw": yaw, "gripper": 1.0}]
+        phases += [self.move(lifted, yaw, 1.0, tol=0.03, max_steps=60)]
+        phases += [self.move(nut_goal(carry_dz), square_yaw, 1.0, tol=0.02, max_steps=120)]
+        phases += [self.move(nut_goal(above_dz), square_yaw, 1.0, tol=0.004, max_steps=80)]
+        phases += self.pause_phase(1.0)
+        phases += [self.move(nut_goal(release_dz), square_yaw, 1.0, tol=0.006, max_steps=60)]
+        phases += [{"kind": "gripper", "steps": int(r.integers(6, 12)), "target": lambda: self.eef_pos(),
+                    "yaw": lambda: self.eef_yaw(), "gripper": -1.0}]
+        phases += [self.move(retreat, lambda: self.eef_yaw(), -1.0, tol=0.02, max_steps=60, end_on_success=True)]
+        phases += [{"kind": "pause", "steps": 20, "gripper": -1.0, "end_on_success": True}]
+        return phases
+
+
 def make_expert(env: SimEnv, rng: np.random.Generator | None = None) -> Expert:
     """The scripted expert for ``env.task`` / ``env.robot`` (raises :class:`LpsError` listing
     the supported pairs when there is none)."""
-    cls = {"Lift": LiftExpert, "PickPlaceCan": PickPlaceCanExpert}.get(env.task)
+    cls = {"Lift": LiftExpert, "PickPlaceCan": PickPlaceCanExpert,
+           "NutAssemblySquare": NutAssemblySquareExpert}.get(env.task)
     if cls is None or env.robot not in EXPERT_TASKS.get(env.task, ()):
         raise LpsError(
             f"no scripted expert for {env.task}/{env.robot}: experts exist for "
@@ -351,7 +454,7 @@ def run_episode(env: SimEnv, expert: Expert, seed: int, record: bool = False) ->
     if record:
         out.update(
             obs=frames,
-            action=np.asarray(actions, np.float32).reshape(-1, 7),
+            action=np.asarray(actions, np.float32).reshape(-1, env.action_dim),
             reward=np.asarray(rewards, np.float32),
             state=np.asarray(states, np.float64),
             success_t=np.asarray(succ, bool),

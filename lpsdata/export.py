@@ -7,7 +7,8 @@ Layout written (what robomimic's ``SequenceDataset`` loads with its defaults, an
       demo_<i>/             attrs: num_samples, model_file (MuJoCo XML, when available),
                                    source_id, seed, success
         obs/<cam>_image     (T, H, W, 3) uint8   bottom-up rows (robosuite's OpenGL convention)
-        obs/robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos   from ``proprio``
+        obs/robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos   from ``proprio`` (and robot1_*
+                            for the bimanual TwoArmTransport, whose actions are 14-D)
         obs/object          (T, O) float64       robosuite's ``object-state`` observable
         next_obs/<key>      obs/<key> one step later; the last step repeats the last
                             observation (its ``dones`` is 1, so no value is bootstrapped from it)
@@ -36,13 +37,14 @@ from typing import Any
 import numpy as np
 
 from lpsdata.errors import LpsError
+from lpsdata.sim import BIMANUAL, num_arms
 
 
 def _env_args(spec: Any) -> dict[str, Any]:
     env = (spec.provenance or {}).get("env") or {}
     h, w = spec.image_size
     kw = {
-        "robots": [spec.embodiment],
+        "robots": [spec.embodiment] * num_arms(spec.task),
         "control_freq": int(env.get("control_freq", spec.fps)),
         "horizon": env.get("horizon"),
         "camera_names": list(spec.cameras),
@@ -56,6 +58,8 @@ def _env_args(spec: Any) -> dict[str, Any]:
         "ignore_done": True,
         "hard_reset": False,
     }
+    if spec.task in BIMANUAL:
+        kw["env_configuration"] = BIMANUAL[spec.task]
     return {"env_name": spec.task, "type": 1, "env_kwargs": kw, "lps_provenance": spec.provenance}
 
 
@@ -109,8 +113,11 @@ def export_robomimic(
         spec = ds.spec
         if spec.action_space is None:
             raise LpsError(f"dataset {dataset!r} has no actions: robomimic demos need 'actions'")
-        if spec.action_space.dim != 7:
-            raise LpsError(f"dataset {dataset!r} has {spec.action_space.dim}-dim actions; robomimic single-arm data has 7")
+        arms = num_arms(spec.task)
+        if spec.action_space.dim != 7 * arms:
+            raise LpsError(
+                f"dataset {dataset!r} has {spec.action_space.dim}-dim actions; robomimic {spec.task} data has {7 * arms}"
+            )
         if ds.num_episodes == 0:
             raise LpsError(f"dataset {dataset!r} has no episodes")
         valid = set(valid_split(ds.num_episodes, valid_fraction))
@@ -154,11 +161,12 @@ def export_robomimic(
                         for cam in spec.cameras:
                             img = ep[f"image_{cam}"]
                             obs_arrays[f"{cam}_image"] = img[:, ::-1] if flip else img
-                        if "proprio" in ep and len(names) >= 7:
-                            p = ep["proprio"].astype(np.float64)
-                            obs_arrays["robot0_eef_pos"] = p[:, 0:3]
-                            obs_arrays["robot0_eef_quat"] = p[:, 3:7]
-                            obs_arrays["robot0_gripper_qpos"] = p[:, 7:]
+                        if "proprio" in ep and len(names) >= 7 * arms:
+                            # arm by arm: [eef_pos 3, eef_quat 4, gripper_qpos G] (lpsdata.sim.proprio_names)
+                            for arm, p in enumerate(np.split(ep["proprio"].astype(np.float64), arms, axis=1)):
+                                obs_arrays[f"robot{arm}_eef_pos"] = p[:, 0:3]
+                                obs_arrays[f"robot{arm}_eef_quat"] = p[:, 3:7]
+                                obs_arrays[f"robot{arm}_gripper_qpos"] = p[:, 7:]
                         if object_from == "array":
                             obs_arrays["object"] = np.asarray(ep["object"], np.float64)
                         elif object_from == "state":

@@ -8,7 +8,7 @@ API::
     env = make_env(robot="Panda", task="Lift", cameras=("agentview", "robot0_eye_in_hand"),
                    image_size=84, seed=0, horizon=200, control_freq=20)
     obs = env.reset(seed=3)          # {"image_<cam>": (H, W, 3) uint8 upright, "proprio": (P,) float32}
-    obs, reward, done, info = env.step(action)   # action: (7,) float in [-1, 1]
+    obs, reward, done, info = env.step(action)   # action: (7 * env.arms,) float in [-1, 1]
     env.success()                    # the task's own success check (robosuite _check_success)
     env.get_state()                  # (S,) float64 MuJoCo flattened state [time, qpos, qvel]
     obs = env.reset_to(state, seed)  # reset with ``seed`` (object placement) then load ``state``
@@ -29,6 +29,16 @@ an episode: callers decide, with :meth:`SimEnv.success`). Actions are robosuite'
 deltas: ``[dx, dy, dz, dax, day, daz, gripper]`` in [-1, 1] (±0.05 m, ±0.5 rad axis-angle in
 the robot base frame; gripper -1 open, +1 close).
 
+Tasks (:data:`TASKS`): Lift, PickPlaceCan, NutAssemblySquare and the bimanual TwoArmTransport.
+Transport puts two arms of the same ``robot`` across the table from each other (robosuite's
+``opposed`` configuration, as robomimic's Transport data): its action is 14-D, arm 0's seven
+numbers then arm 1's (``robot0_dx ... robot0_gripper, robot1_dx ... robot1_gripper``, see
+:func:`action_names`), and ``proprio`` is arm 0's block then arm 1's (:func:`proprio_names`).
+Its cameras: ``agentview``, ``shouldercamera0`` / ``shouldercamera1`` (over each arm's
+shoulder), ``robot0_eye_in_hand`` / ``robot1_eye_in_hand``, ``frontview``, ``birdview``,
+``sideview``. Every stage takes the action's dimension and names from the dataset
+(``spec.action_space``), which collection fills from :attr:`SimEnv.action_names`.
+
 Rendering is done with our own ``mujoco.Renderer`` per camera (robosuite's camera observables
 are off) with MSAA off and planar reflections off: ~3x faster on a CPU (EGL, llvmpipe) with
 near-identical images. ``hard_reset=False`` makes a reset take milliseconds; the model is built
@@ -46,17 +56,21 @@ import numpy as np
 
 from lpsdata.errors import LpsError
 
-TASKS = ("Lift", "PickPlaceCan")
+TASKS = ("Lift", "PickPlaceCan", "NutAssemblySquare", "TwoArmTransport")
 ROBOTS = ("Panda", "IIWA", "UR5e", "Kinova3")
+# Bimanual tasks: two robots of the same kind facing each other across the table (robosuite's
+# "opposed" configuration, the one robomimic's Transport datasets were recorded in).
+BIMANUAL = {"TwoArmTransport": "opposed"}
 DEFAULT_CAMERAS = ("agentview", "robot0_eye_in_hand")
 DEFAULT_IMAGE_SIZE = 84
 DEFAULT_CONTROL_FREQ = 20
-DEFAULT_HORIZON = {"Lift": 200, "PickPlaceCan": 400}
+# Collection horizons: long enough for every scripted expert (they end a few steps after success).
+DEFAULT_HORIZON = {"Lift": 200, "PickPlaceCan": 400, "NutAssemblySquare": 400, "TwoArmTransport": 700}
 # Evaluation horizons as robomimic's own rollouts use them (its paper configs: 400 steps for
 # Lift, PickPlaceCan and NutAssemblySquare, 700 for TwoArmTransport). Collection keeps the
 # shorter DEFAULT_HORIZON: the scripted experts finish well inside it.
 EVAL_HORIZON = {"Lift": 400, "PickPlaceCan": 400, "NutAssemblySquare": 400, "TwoArmTransport": 700}
-ACTION_NAMES = ["dx", "dy", "dz", "dax", "day", "daz", "gripper"]
+ACTION_NAMES = ["dx", "dy", "dz", "dax", "day", "daz", "gripper"]  # one arm
 ACTION_KIND = "eef_delta"
 CONTROLLER = "BASIC/OSC_POSE"
 
@@ -69,12 +83,28 @@ def check_task_robot(task: str, robot: str) -> None:
         raise LpsError(f"unknown robot {robot!r}: valid robots are {', '.join(ROBOTS)}")
 
 
-def proprio_names(gripper_dim: int) -> list[str]:
-    """Names of the ``proprio`` dimensions for a gripper with ``gripper_dim`` joints."""
-    return (
-        ["eef_x", "eef_y", "eef_z", "eef_qx", "eef_qy", "eef_qz", "eef_qw"]
-        + [f"gripper_q{i}" for i in range(gripper_dim)]
-    )
+def num_arms(task: str) -> int:
+    """How many robots ``task`` has (2 for the bimanual tasks of :data:`BIMANUAL`)."""
+    return 2 if task in BIMANUAL else 1
+
+
+def action_names(arms: int = 1) -> list[str]:
+    """Names of the action dimensions: :data:`ACTION_NAMES` for one arm; for two, arm 0's seven
+    then arm 1's, prefixed ``robot0_`` / ``robot1_`` (robosuite's order of the 14-D action)."""
+    if arms == 1:
+        return list(ACTION_NAMES)
+    return [f"robot{i}_{n}" for i in range(arms) for n in ACTION_NAMES]
+
+
+def proprio_names(gripper_dim: int, arms: int = 1) -> list[str]:
+    """Names of the ``proprio`` dimensions for ``arms`` arms whose grippers have ``gripper_dim``
+    joints each; with two arms, arm 0's block then arm 1's, prefixed ``robot0_`` / ``robot1_``."""
+    one = ["eef_x", "eef_y", "eef_z", "eef_qx", "eef_qy", "eef_qz", "eef_qw"] + [
+        f"gripper_q{i}" for i in range(gripper_dim)
+    ]
+    if arms == 1:
+        return one
+    return [f"robot{i}_{n}" for i in range(arms) for n in one]
 
 
 # Headless by default: EGL renders on the CPU (llvmpipe) or a GPU without a display.
@@ -160,9 +190,11 @@ class SimEnv:
         self.horizon = int(horizon)
         self.control_freq = int(control_freq)
         config = load_composite_controller_config(controller=None, robot=robot)
+        self.arms = num_arms(task)
+        layout = {"robots": [robot] * self.arms, "env_configuration": BIMANUAL[task]} if self.arms > 1 else {"robots": robot}
         self.raw = suite.make(
             task,
-            robots=robot,
+            **layout,
             controller_configs=config,
             has_renderer=False,
             has_offscreen_renderer=False,
@@ -187,7 +219,11 @@ class SimEnv:
         self._obs: dict[str, np.ndarray] = {}
         self._t = 0
         self.gripper_dim = int(np.asarray(self.raw.reset()["robot0_gripper_qpos"]).shape[0])
-        self.proprio_dim = 7 + self.gripper_dim
+        self.proprio_dim = (7 + self.gripper_dim) * self.arms
+        self.action_dim = int(self.raw.action_dim)
+        if self.action_dim != len(ACTION_NAMES) * self.arms:
+            self.raw.close()
+            raise LpsError(f"{task}/{robot}: robosuite's action has {self.action_dim} dims, expected 7 per arm")
 
     def _make_renderer(self) -> None:
         if self._renderer is not None:
@@ -234,12 +270,17 @@ class SimEnv:
             "horizon": self.horizon,
             "control_freq": self.control_freq,
             "controller": CONTROLLER,
+            "arms": self.arms,
             "render": {"offsamples": 0, "reflection": False, "origin": "top-left"},
         }
 
     @property
     def proprio_names(self) -> list[str]:
-        return proprio_names(self.gripper_dim)
+        return proprio_names(self.gripper_dim, self.arms)
+
+    @property
+    def action_names(self) -> list[str]:
+        return action_names(self.arms)
 
     @property
     def timestep(self) -> int:
@@ -256,7 +297,7 @@ class SimEnv:
         return self._make_obs(raw_obs)
 
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, dict[str, Any]]:
-        """One control step. ``action``: (7,) in [-1, 1]. Returns ``(obs, reward, done, info)``;
+        """One control step. ``action``: (7 * arms,) in [-1, 1]. Returns ``(obs, reward, done, info)``;
         ``done`` is True at the horizon; ``info["success"]`` is the task's success check."""
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape[0] != self.raw.action_dim:
@@ -316,7 +357,7 @@ class SimEnv:
     def _make_obs(self, raw_obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         obs = {f"image_{cam}": self.render(cam) for cam in self.cameras}
         obs["proprio"] = np.concatenate(
-            [raw_obs["robot0_eef_pos"], raw_obs["robot0_eef_quat"], raw_obs["robot0_gripper_qpos"]]
+            [raw_obs[f"robot{i}_{k}"] for i in range(self.arms) for k in ("eef_pos", "eef_quat", "gripper_qpos")]
         ).astype(np.float32)
         self._raw_obs = raw_obs
         return obs
@@ -349,7 +390,8 @@ def make_env(
     control_freq: int = DEFAULT_CONTROL_FREQ,
 ) -> SimEnv:
     """Build a :class:`SimEnv`. ``cameras=()`` skips rendering (low-dim only, ~5x faster).
-    ``horizon`` defaults to 200 for Lift and 400 for PickPlaceCan."""
+    ``horizon`` defaults to the task's :data:`DEFAULT_HORIZON`. A bimanual task
+    (:data:`BIMANUAL`) puts two ``robot`` arms in it."""
     check_task_robot(task, robot)
     horizon = DEFAULT_HORIZON[task] if horizon is None else int(horizon)
     return SimEnv(robot, task, cameras, image_size, seed, horizon, control_freq)

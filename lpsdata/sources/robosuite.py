@@ -21,8 +21,8 @@ files with the same name are two sources, the same file is the same source where
 and whatever its name (a re-run resumes). Each episode's info keeps the file's path.
 
 Per-frame arrays of a robosuite dataset: ``image_<cam>``, ``action`` (7: dx, dy, dz, dax, day,
-daz, gripper; kind ``eef_delta``), ``reward`` (sparse task reward after the action),
-``proprio`` (``[eef_pos 3, eef_quat xyzw 4, gripper_qpos G]``; names in
+daz, gripper; kind ``eef_delta``; 14 for the bimanual Transport, arm 0's seven then arm 1's), ``reward`` (sparse task reward after the action),
+``proprio`` (``[eef_pos 3, eef_quat xyzw 4, gripper_qpos G]`` per arm; names in
 ``provenance["proprio_names"]``), ``state`` (MuJoCo flattened state at t, float64; ``state[0]``
 is the initial state) when the source has states. ``provenance["env"]`` holds the
 :func:`lpsdata.sim.make_env` settings (see :func:`lpsdata.sim.make_env_from_dataset`).
@@ -59,7 +59,7 @@ def _versions() -> dict[str, str]:
 
 def sim_dataset_spec(env: Any, name: str, source: str, with_state: bool = True, **provenance: Any) -> DatasetSpec:
     """The :class:`DatasetSpec` of episodes recorded in a :class:`lpsdata.sim.SimEnv`."""
-    from lpsdata.sim import ACTION_KIND, ACTION_NAMES
+    from lpsdata.sim import ACTION_KIND
 
     extras = {}
     if with_state:
@@ -73,7 +73,7 @@ def sim_dataset_spec(env: Any, name: str, source: str, with_state: bool = True, 
         fps=float(env.control_freq),
         cameras=list(env.cameras),
         image_size=env.image_size,
-        action_space=ActionSpace(7, list(ACTION_NAMES), ACTION_KIND),
+        action_space=ActionSpace(env.action_dim, list(env.action_names), ACTION_KIND),
         proprio_dim=env.proprio_dim,
         extras=extras,
         provenance=prov,
@@ -227,7 +227,7 @@ def _episode_from_record(rec: dict, cams: list[str], source_id: str, seed: int, 
 
 
 def replay_actions(env: Any, state0: np.ndarray, actions: np.ndarray, seed: int | None = None) -> dict[str, Any]:
-    """Reset ``env`` (with ``seed``), load ``state0`` and execute ``actions`` (T, 7) open loop.
+    """Reset ``env`` (with ``seed``), load ``state0`` and execute ``actions`` (T, A) open loop.
     Returns ``{"success": bool at the end, "states": (T, S) states before each action}``.
 
     Exact (bit for bit) for collected episodes when ``env`` was built with the collection's
@@ -295,14 +295,21 @@ def _env_description(f: Any, path: Path) -> dict[str, Any]:
         layout = "demo.hdf5"
     else:
         raise LpsError(f"{path}: missing key data.attrs['env_args'] (robomimic) or data.attrs['env'] (robosuite demo.hdf5)")
+    from lpsdata.sim import num_arms
+
+    arms = 1
     if isinstance(robots, (list, tuple)):
-        if len(robots) != 1:
-            raise LpsError(f"{path}: {len(robots)} robots in env args; only single-arm data is supported")
+        arms = len(robots)
+        if arms != num_arms(str(task)) or len(set(robots)) != 1:
+            raise LpsError(
+                f"{path}: env args name robots {list(robots)} for {task}; supported: "
+                f"{num_arms(str(task))} robot(s) of one kind"
+            )
         robots = robots[0]
     if not task or not robots:
         raise LpsError(f"{path}: the env args name no task or robot (env_name / robots)")
     return {
-        "task": str(task), "robot": str(robots), "control_freq": int(kw.get("control_freq", 20)),
+        "task": str(task), "robot": str(robots), "arms": arms, "control_freq": int(kw.get("control_freq", 20)),
         "horizon": kw.get("horizon"), "layout": layout, "env_kwargs": kw,
     }
 
@@ -372,7 +379,12 @@ PROPRIO_KEYS = {"robot0_eef_pos": 3, "robot0_eef_quat": 4, "robot0_gripper_qpos"
 """robomimic proprio observations and their widths (None: any, the gripper's joint count)."""
 
 
-def _check_robomimic(f: Any, path: Path, demos: list[str], cams: list[str]) -> tuple[dict, list[int]]:
+def _arm_keys(arms: int) -> list[str]:
+    """robomimic's proprio observation keys, arm by arm (``robot0_*``, then ``robot1_*``)."""
+    return [f"robot{i}_{k}" for i in range(arms) for k in ("eef_pos", "eef_quat", "gripper_qpos")]
+
+
+def _check_robomimic(f: Any, path: Path, demos: list[str], cams: list[str], arms: int = 1) -> tuple[dict, list[int]]:
     """Validate every demo (keys, shapes, lengths, finite values); returns (obs key shapes of
     the first demo, lengths). Nothing is written before this passes for the whole file."""
     data = f["data"]
@@ -381,8 +393,8 @@ def _check_robomimic(f: Any, path: Path, demos: list[str], cams: list[str]) -> t
         g, where = data[d], f"data/{d}"
         actions = _need(g, "actions", path, where)
         T = int(actions.shape[0])
-        if actions.ndim != 2 or actions.shape[1] != 7:
-            raise LpsError(f"{path}: '{where}/actions' has shape {actions.shape}, expected (T, 7)")
+        if actions.ndim != 2 or actions.shape[1] != 7 * arms:
+            raise LpsError(f"{path}: '{where}/actions' has shape {actions.shape}, expected (T, {7 * arms})")
         if T == 0:
             raise LpsError(f"{path}: '{where}' is an empty demo (0 steps)")
         _check_finite(actions, path, f"{where}/actions")
@@ -403,7 +415,8 @@ def _check_robomimic(f: Any, path: Path, demos: list[str], cams: list[str]) -> t
             if g["states"].ndim != 2:
                 raise LpsError(f"{path}: '{where}/states' has shape {g['states'].shape}, expected ({T}, S)")
             _check_finite(g["states"], path, f"{where}/states")
-        for key, width in PROPRIO_KEYS.items():
+        for key in _arm_keys(arms):
+            width = PROPRIO_KEYS[f"robot0_{key[len('robotN_'):]}"]
             if key not in obs:
                 continue
             a = obs[key]
@@ -438,7 +451,7 @@ def _ingest_robomimic(path, store_path, name, info, cameras, image_size, flip, p
     from tqdm import tqdm
 
     from lpsdata.imaging import resize_frames
-    from lpsdata.sim import ACTION_KIND, ACTION_NAMES, proprio_names
+    from lpsdata.sim import ACTION_KIND, action_names, proprio_names
     from lpsdata.store import Store
 
     with _open_h5(path) as f:
@@ -450,13 +463,14 @@ def _ingest_robomimic(path, store_path, name, info, cameras, image_size, flip, p
         for c in cams:
             if c not in have:
                 raise LpsError(f"{path}: camera {c!r} is not in the file (cameras: {', '.join(have) or 'none'})")
-        shapes, lengths = _check_robomimic(f, path, demos, cams)
+        arms = info.get("arms", 1)
+        shapes, lengths = _check_robomimic(f, path, demos, cams, arms)
         h, w = shapes[f"{cams[0]}_image"][0][:2]
         for c in cams[1:]:
             if shapes[f"{c}_image"][0][:2] != (h, w) and image_size is None:
                 raise LpsError(f"{path}: cameras have different sizes; pass --image-size")
         size = ((image_size, image_size) if isinstance(image_size, int) else tuple(image_size)) if image_size else (h, w)
-        has_proprio = all(k in shapes for k in ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"))
+        has_proprio = all(k in shapes for k in _arm_keys(arms))
         gdim = shapes["robot0_gripper_qpos"][0][0] if has_proprio else 0
         has_state = shapes["states"] is not None
         extras = {"state": {"shape": [int(shapes["states"][0])], "dtype": "float64"}} if has_state else {}
@@ -473,9 +487,9 @@ def _ingest_robomimic(path, store_path, name, info, cameras, image_size, flip, p
         spec = DatasetSpec(
             name=name, source=SOURCE_ROBOMIMIC, embodiment=info["robot"], task=info["task"],
             fps=float(info["control_freq"]), cameras=cams, image_size=size,
-            action_space=ActionSpace(7, list(ACTION_NAMES), ACTION_KIND),
-            proprio_dim=(7 + gdim) if has_proprio else 0, extras=extras,
-            provenance={"env": env_settings, "proprio_names": proprio_names(gdim) if has_proprio else [],
+            action_space=ActionSpace(7 * arms, action_names(arms), ACTION_KIND),
+            proprio_dim=(7 + gdim) * arms if has_proprio else 0, extras=extras,
+            provenance={"env": env_settings, "proprio_names": proprio_names(gdim, arms) if has_proprio else [],
                         "file": str(path), "layout": "robomimic", "flipped": bool(flip),
                         "env_args": json.loads(f["data"].attrs["env_args"])},
         )
@@ -504,8 +518,7 @@ def _ingest_robomimic(path, store_path, name, info, cameras, image_size, flip, p
                 terminal[-1] = success
                 proprio = None
                 if has_proprio:
-                    proprio = np.concatenate([obs["robot0_eef_pos"][:], obs["robot0_eef_quat"][:],
-                                              obs["robot0_gripper_qpos"][:]], axis=1).astype(np.float32)
+                    proprio = np.concatenate([obs[k][:] for k in _arm_keys(arms)], axis=1).astype(np.float32)
                 ep = Episode(
                     source_id=sid, images=images, action=np.asarray(g["actions"][:], np.float32),
                     reward=rewards, is_terminal=terminal, proprio=proprio,
@@ -534,8 +547,8 @@ def _ingest_demo_hdf5(path, store_path, name, info, cameras, image_size, progres
             g, where = f["data"][d], f"data/{d}"
             states = _need(g, "states", path, where)
             actions = _need(g, "actions", path, where)
-            if actions.ndim != 2 or actions.shape[1] != 7:
-                raise LpsError(f"{path}: '{where}/actions' has shape {actions.shape}, expected (T, 7)")
+            if actions.ndim != 2 or actions.shape[1] != 7 * info["arms"]:
+                raise LpsError(f"{path}: '{where}/actions' has shape {actions.shape}, expected (T, {7 * info['arms']})")
             if states.shape[0] != actions.shape[0] or states.shape[0] == 0:
                 raise LpsError(f"{path}: '{where}/states' has {states.shape[0]} rows, 'actions' has {actions.shape[0]}")
             _check_finite(actions, path, f"{where}/actions")
