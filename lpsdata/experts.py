@@ -16,7 +16,16 @@ task           robots                              phases
 Lift           Panda, IIWA, UR5e, Kinova3          approach, descend, close, lift
 PickPlaceCan   Panda, IIWA                         approach, descend, close, lift, carry,
                                                    lower, release, retreat
+Square         Panda, IIWA                         approach the handle, descend, close, lift,
+                                                   carry over the peg turning the nut square
+                                                   to it (closed loop on the nut), lower,
+                                                   release, retreat
 =============  ==================================  ========================================
+
+(Square: ``NutAssemblySquare``.) No expert yet for TwoArmTransport, nor for PickPlaceCan and
+Square on UR5e / Kinova3: their Robotiq 85 gripper stops with the fingertips ~5.6 cm apart in
+robosuite 1.5.2 (its linkage collides with itself), wider than the 5 cm can and the nut's
+3.2 cm handle.
 
 Grippers: Panda's parallel jaw grasps the cube across two faces; the Robotiq 85 gripper
 (UR5e, Kinova3) slips on faces and holds the cube across its diagonal (45° yaw) a little below
@@ -42,10 +51,13 @@ from lpsdata.sim import SimEnv
 
 EXPERT_TASKS = {
     "Lift": ("Panda", "IIWA", "UR5e", "Kinova3"),
-    # The Robotiq 85 (UR5e, Kinova3) closes on the can but it slips out when lifted (its
-    # pads hold edges, not curved faces): no expert for those two yet.
+    # The Robotiq 85 (UR5e, Kinova3) stops with its fingertips ~5.6 cm apart, wider than the
+    # 5 cm can: its fingers do not touch it (a Lift cube is held across its 5.7 cm diagonal).
+    # No expert for those two yet.
     "PickPlaceCan": ("Panda", "IIWA"),
-    "NutAssemblySquare": ("Panda", "IIWA", "UR5e", "Kinova3"),
+    # The Robotiq 85 (UR5e, Kinova3) stops with its fingertips ~5.6 cm apart (its linkage
+    # collides with itself in robosuite 1.5.2): it cannot close on the 3.2 cm handle.
+    "NutAssemblySquare": ("Panda", "IIWA"),
 }
 
 
