@@ -3,9 +3,10 @@ physics and controller as collection). Episode i uses the same seeds as `lps col
 --seed S` (env: episode_seed(S, i); expert: default_rng([that, 1])), so the rates are the
 rates collection sees.
 
-    python benchmarks/expert_success.py --episodes 50 [--tasks Lift,PickPlaceCan] [--robots ...]
+    python benchmarks/expert_success.py --episodes 50 [--tasks Lift,PickPlaceCan,NutAssemblySquare] [--robots ...]
 
-Writes benchmarks/results/expert_success.json.
+Writes benchmarks/results/expert_success.json (merged with the pairs already there). A pair
+without an expert is listed on stdout and left out of the file.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import numpy as np
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--episodes", type=int, default=50, help="episodes per (task, robot)")
-    p.add_argument("--tasks", default="Lift,PickPlaceCan", help="comma-separated tasks")
+    p.add_argument("--tasks", default="Lift,PickPlaceCan,NutAssemblySquare,TwoArmTransport", help="comma-separated tasks")
     p.add_argument("--robots", default="Panda,IIWA,UR5e,Kinova3", help="comma-separated robots")
     p.add_argument("--seed", type=int, default=0, help="base seed, as lps collect robosuite --seed")
     p.add_argument("--out", default=str(Path(__file__).parent / "results" / "expert_success.json"))
@@ -35,6 +36,7 @@ def main() -> None:
     for task in args.tasks.split(","):
         for robot in args.robots.split(","):
             if robot not in EXPERT_TASKS.get(task, ()):
+                print(f"{task:17s} {robot:8s} no scripted expert", flush=True)
                 continue
             env = make_env(robot, task, cameras=())
             t0 = time.perf_counter()
@@ -53,7 +55,7 @@ def main() -> None:
                 "seconds": round(dt, 1), "seed": args.seed,
             }
             results[f"{task}/{robot}"] = row
-            print(f"{task:13s} {robot:8s} success {row['successes']}/{args.episodes} = {row['success_rate']:.2f}  "
+            print(f"{task:17s} {robot:8s} success {row['successes']}/{args.episodes} = {row['success_rate']:.2f}  "
                   f"length {row['mean_length']:.0f} [{row['min_length']}, {row['max_length']}]  {dt:.0f}s", flush=True)
             out_path.parent.mkdir(parents=True, exist_ok=True)
             out_path.write_text(json.dumps(results, indent=2))

@@ -1,0 +1,106 @@
+"""The paper's Table I from our experiment results: the four Robomimic tasks (Lift, Can,
+Square, Transport) at 30 and 50 target demos, one row per method, the average over the tasks
+that have results beside the paper's average.
+
+    python -m lpstrain.paper_table [--results lift=benchmarks/results/lift_sim_cpu_experiment.json ...]
+                                   [--out benchmarks/results/paper_table.md]
+
+Each results file is what ``lps experiment`` writes (``experiment.json``: ``rows`` of
+``{"variant": "30 demos", "label": "30 demos: LPS-sim*", "mean", "std", ...}``). A task without
+a file is shown as ``-`` and left out of the average, which then says how many tasks it covers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from lpsdata.errors import LpsError
+
+TASKS = ("Lift", "Can", "Square", "Transport")
+DEMOS = ("30 demos", "50 demos")
+# Table I of the paper: success (%) averaged over the four tasks, at 30 / 50 target demos. Its
+# per-task numbers are not reproduced here.
+PAPER_AVERAGE = {"BC": (33.2, 57.3), "LPS-sim*": (35.9, 62.4), "LPS-mix*": (35.5, 63.4)}
+# The 2-core grids' results files (`lps experiment manifests/<task>_sim_cpu.yaml`).
+DEFAULT_RESULTS = {
+    "Lift": "benchmarks/results/lift_sim_cpu_experiment.json",
+    "Can": "benchmarks/results/can_sim_cpu_experiment.json",
+    "Square": "benchmarks/results/square_sim_cpu_experiment.json",
+    "Transport": "benchmarks/results/transport_sim_cpu_experiment.json",
+}
+METHOD_NAMES = {"BC (Diffusion Policy)": "BC"}
+
+
+def read_rows(path: str | Path) -> dict[tuple[str, str], float]:
+    """``{(method, demos): success %}`` of one experiment results file."""
+    path = Path(path)
+    try:
+        rows = json.loads(path.read_text())["rows"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise LpsError(f"{path}: not an experiment results file with 'rows' ({e})") from None
+    out = {}
+    for r in rows:
+        try:
+            variant, label, mean = r["variant"], r["label"], float(r["mean"])
+        except (KeyError, TypeError, ValueError):
+            raise LpsError(f"{path}: a row lacks 'variant', 'label' or 'mean': {r}") from None
+        method = label.split(": ", 1)[1] if label.startswith(f"{variant}: ") else label
+        out[(METHOD_NAMES.get(method, method), variant)] = 100.0 * mean
+    return out
+
+
+def gather(results: dict[str, str | Path | None]) -> dict[str, Any]:
+    """``{task: results file or None}`` -> ``{"methods", "cells": {method: {demos: {task: %}}},
+    "average": {method: {demos: (%, tasks)}}}`` (missing files count as no result)."""
+    per_task = {t: read_rows(p) for t, p in results.items() if p is not None and Path(p).exists()}
+    methods: list[str] = []
+    for rows in per_task.values():
+        for m, _ in rows:
+            if m not in methods:
+                methods.append(m)
+    cells = {m: {d: {t: rows[(m, d)] for t, rows in per_task.items() if (m, d) in rows} for d in DEMOS} for m in methods}
+    average = {m: {d: (sum(v.values()) / len(v), len(v)) if v else None for d, v in cells[m].items()} for m in methods}
+    return {"tasks": list(results), "methods": methods, "cells": cells, "average": average}
+
+
+def markdown(table: dict[str, Any]) -> str:
+    """The gathered table in the paper's layout, our average next to the paper's."""
+    tasks = table["tasks"]
+    head = ["Method"] + [f"{t} {d.split()[0]}" for d in DEMOS for t in tasks] + [
+        f"avg {d.split()[0]}" for d in DEMOS] + [f"paper avg {d.split()[0]}" for d in DEMOS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for m in list(table["methods"]) + [p for p in PAPER_AVERAGE if p not in table["methods"]]:
+        cells = table["cells"].get(m, {d: {} for d in DEMOS})
+        row = [m] + [f"{cells[d][t]:.1f}" if t in cells[d] else "-" for d in DEMOS for t in tasks]
+        for d in DEMOS:
+            a = table["average"].get(m, {}).get(d)
+            row.append("-" if a is None else f"{a[0]:.1f}" + ("" if a[1] == len(tasks) else f" ({a[1]}/{len(tasks)} tasks)"))
+        paper = PAPER_AVERAGE.get(m)
+        row += [f"{v:.1f}" for v in paper] if paper else ["-", "-"]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--results", nargs="*", default=[], metavar="TASK=FILE",
+                   help=f"results file per task (default: {', '.join(f'{k}={v}' for k, v in DEFAULT_RESULTS.items())})")
+    p.add_argument("--out", default=None, help="write the markdown table here (default: stdout only)")
+    args = p.parse_args(argv)
+    results: dict[str, str | None] = dict(DEFAULT_RESULTS)
+    for item in args.results:
+        task, sep, path = item.partition("=")
+        if not sep or task not in TASKS:
+            raise SystemExit(f"--results {item!r}: expected TASK=FILE with TASK one of {', '.join(TASKS)}")
+        results[task] = path
+    text = markdown(gather(results))
+    print(text, end="")
+    if args.out:
+        Path(args.out).write_text(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,51 @@
+"""The four-task table: per-task cells from experiment results files, averages over the tasks
+that have results, the paper's averages beside them."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from lpsdata.errors import LpsError
+from lpstrain.paper_table import PAPER_AVERAGE, gather, main, markdown
+
+
+def _results(path, bc30, lps30, bc50):
+    rows = [
+        {"variant": "30 demos", "label": "30 demos: BC (Diffusion Policy)", "method": "bc", "mean": bc30, "std": 0.0},
+        {"variant": "30 demos", "label": "30 demos: LPS-sim*", "method": "lps", "mean": lps30, "std": 0.0},
+        {"variant": "50 demos", "label": "50 demos: BC (Diffusion Policy)", "method": "bc", "mean": bc50, "std": 0.0},
+    ]
+    path.write_text(json.dumps({"manifest": "m.yaml", "rows": rows}))
+    return path
+
+
+def test_gather_averages_the_tasks_with_results(tmp_path):
+    lift = _results(tmp_path / "lift.json", 0.30, 0.40, 0.50)
+    can = _results(tmp_path / "can.json", 0.10, 0.20, 0.70)
+    t = gather({"Lift": lift, "Can": can, "Square": None, "Transport": tmp_path / "missing.json"})
+    assert t["methods"] == ["BC", "LPS-sim*"]
+    assert t["cells"]["BC"]["30 demos"] == pytest.approx({"Lift": 30.0, "Can": 10.0})
+    assert t["average"]["BC"]["30 demos"] == pytest.approx((20.0, 2))
+    assert t["average"]["BC"]["50 demos"] == pytest.approx((60.0, 2))
+    assert t["average"]["LPS-sim*"]["50 demos"] is None
+    md = markdown(t)
+    bc = next(line for line in md.splitlines() if line.startswith("| BC |"))
+    # Lift/Can/Square/Transport at 30, then at 50, our averages, the paper's
+    assert bc.split(" | ")[1:] == ["30.0", "10.0", "-", "-", "50.0", "70.0", "-", "-",
+                                   "20.0 (2/4 tasks)", "60.0 (2/4 tasks)", "33.2", "57.3 |"]
+    mix = next(line for line in md.splitlines() if line.startswith("| LPS-mix* |"))
+    assert mix.endswith(f"| {PAPER_AVERAGE['LPS-mix*'][0]} | {PAPER_AVERAGE['LPS-mix*'][1]} |")
+
+
+def test_bad_results_file_is_a_one_line_error(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{}")
+    with pytest.raises(LpsError, match="bad.json: not an experiment results file"):
+        gather({"Lift": bad})
+    with pytest.raises(SystemExit, match="expected TASK=FILE"):
+        main(["--results", "Stack=x.json"])
+    out = tmp_path / "t.md"
+    main(["--results", f"Lift={_results(tmp_path / 'l.json', 0.5, 0.6, 0.7)}", "--out", str(out)])
+    assert "| BC | 50.0 |" in out.read_text() and "| BC | 50.0 |" in capsys.readouterr().out
