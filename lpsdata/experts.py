@@ -422,7 +422,8 @@ class NutAssemblySquareExpert(_Phased):
         phases += [self.move(nut_goal(above_dz), square_yaw, 1.0, tol=0.004, max_steps=80)]
         phases += self.pause_phase(1.0)
         phases += [self.move(nut_goal(release_dz), square_yaw, 1.0, tol=0.006, max_steps=60)]
-        phases += [{"kind": "gripper", "steps": int(r.integers(6, 12)), "target": lambda: self.eef_pos(),
+        # open fully before backing off: half-open fingers drag the nut back up the peg
+        phases += [{"kind": "gripper", "steps": int(r.integers(12, 18)), "target": lambda: self.eef_pos(),
                     "yaw": lambda: self.eef_yaw(), "gripper": -1.0}]
         phases += [self.move(retreat, lambda: self.eef_yaw(), -1.0, tol=0.02, max_steps=60, end_on_success=True)]
         phases += [{"kind": "pause", "steps": 20, "gripper": -1.0, "end_on_success": True}]
