@@ -1,19 +1,19 @@
 # The grid of manifests/can_sim.yaml (BC / LPS* / LPS-sim* at 30 and 50 Panda demos) at the
-# budget of manifests/lift_sim_cpu.yaml (two CPU cores): the same model sizes, steps and
-# evaluation settings, with PickPlaceCan's evaluation horizon. Same store as can_sim.yaml (build it
-# as that file says).
+# budget of manifests/lift_sim_cpu.yaml (two CPU cores), under the same protocol: the same
+# model sizes, steps, training seeds, dev selection and paired test episodes, at
+# PickPlaceCan's robomimic horizon (lpsdata.sim.EVAL_HORIZON). Same store as can_sim.yaml.
 #
 #   lps experiment manifests/can_sim_cpu.yaml
 #
-# Evaluation: PickPlaceCan's robomimic horizon (lpsdata.sim.EVAL_HORIZON), success as the
-# environment's own _check_success.
+# Cost: lift_sim_cpu.yaml's estimate, with longer episodes: the scripted demos are ~3x as long
+# as Lift's (benchmarks/results/expert_success.json), and a failed rollout runs the whole
+# horizon.
 #
-# The paper pretrains on the three other robots (IIWA, UR5e, Kinova3). The scripted experts
-# of UR5e and Kinova3 cannot pick the can: their Robotiq 85 grippers stop with the finger pads
-# about 5.6 cm apart (the gripper's linkage collides with itself in robosuite 1.5.2), wider
-# than the 5 cm can (ENVIRONMENT.md, benchmarks/results/expert_success.json). Until they can,
-# the world model pretrains on IIWA's flow only; add the two datasets to data.pretrain when
-# their experts exist.
+# The paper pretrains on the three other robots (IIWA, UR5e, Kinova3). UR5e and Kinova3 have
+# no Can expert: their Robotiq 85 grippers stop with the fingertips about 5.6 cm apart (the
+# gripper's linkage collides with itself in robosuite 1.5.2), wider than the 5 cm can
+# (lpsdata/experts.py). Until they have one, the world model pretrains on IIWA's flow only;
+# add the two datasets to data.pretrain and store_recipe.collect when they do.
 name: can_sim_cpu
 store: data/can_sim.zarr
 preset: small
@@ -53,13 +53,15 @@ finetune:
   log_every: 50
   ckpt_every: 250
 policy:
-  steps: 2000
+  steps: 6000
   batch_size: 32
   lr: 3.0e-4
   warmup_steps: 100
   ema_decay: 0.995
   log_every: 25
-  ckpt_every: 250
+  ckpt_every: 1000
+  select: best_dev
+  select_episodes: 20
 value:
   mode: lps
   horizon: 16
@@ -70,13 +72,21 @@ value:
   log_every: 50
   ckpt_every: 250
 eval:
-  episodes: 50
-  seeds: [0, 1, 2]
+  split: test
+  episodes: 25
+  seeds: [0, 1]
   workers: 2
   num_plans: 16
   execute_steps: 8
-  max_steps: 400
   videos: 1
+train_seeds: [0, 1, 2]
+store_recipe:
+  collect:
+    - {task: PickPlaceCan, robot: IIWA, episodes: 100, image_size: 84, seed: 0}
+    - {task: PickPlaceCan, robot: Panda, episodes: 50, image_size: 84, seed: 0}
+  flow:
+    - {camera: robot0_eye_in_hand, method: dis-medium}
+  stats: true
 grid:
   - label: "30 demos"
     set: ["name=can_sim_cpu_30", "data.target_episodes=30", "stage_dirs.pretrain=runs/can_sim_cpu/pretrain"]
@@ -84,7 +94,8 @@ grid:
     names: {lps: "LPS-sim*"}
   - label: "30 demos"
     set: ["name=can_sim_cpu_30_scratch", "data.target_episodes=30", "finetune.from_pretrained=false",
-          "stage_dirs.policy=runs/can_sim_cpu_30/policy"]
+          "stage_dirs.policy=runs/lift_sim_cpu_30/policy"]
+    compute_matched: true
     methods: [lps]
     names: {lps: "LPS*"}
   - label: "50 demos"
@@ -93,6 +104,7 @@ grid:
     names: {lps: "LPS-sim*"}
   - label: "50 demos"
     set: ["name=can_sim_cpu_50_scratch", "data.target_episodes=50", "finetune.from_pretrained=false",
-          "stage_dirs.policy=runs/can_sim_cpu_50/policy"]
+          "stage_dirs.policy=runs/lift_sim_cpu_50/policy"]
+    compute_matched: true
     methods: [lps]
     names: {lps: "LPS*"}

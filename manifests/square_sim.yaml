@@ -1,27 +1,30 @@
 # -sim for NutAssemblySquare: the paper's simulated cross-embodiment setting. The world model is
-# pretrained on robosuite NutAssemblySquare demos of the other robots with optical flow of the wrist
-# (eye-in-hand) camera as the action, then finetuned on 50 Panda demos with the Panda's own
-# normalized actions. The policy and the value function train on the Panda demos.
+# pretrained on robosuite NutAssemblySquare demos of the other robots (IIWA; 100 each) with
+# optical flow of the wrist (eye-in-hand) camera as the action, then finetuned on 50 Panda
+# demos with the Panda's own normalized actions. The policy and the value function train on
+# the Panda demos.
 #
-# Build the store first:
-#
+# One command builds the store (store_recipe below: the same demos as
 #   for robot in IIWA; do
 #     lps collect robosuite --store data/square_sim.zarr --task NutAssemblySquare --robot $robot --episodes 100
 #   done
 #   lps collect robosuite --store data/square_sim.zarr --task NutAssemblySquare --robot Panda --episodes 50
 #   lps flow compute --store data/square_sim.zarr --camera robot0_eye_in_hand
 #   lps stats data/square_sim.zarr
+# ), trains and evaluates the paper-style grid below:
 #
-# Then `lps train stage=all manifest=manifests/square_sim.yaml`, or `lps experiment
-# manifests/square_sim.yaml` for the paper-style grid below.
+#   lps experiment manifests/square_sim.yaml
 #
-# Evaluation: NutAssemblySquare's robomimic horizon (lpsdata.sim.EVAL_HORIZON), success as the
+# (`lps train stage=all manifest=manifests/square_sim.yaml` trains one run on a built store.)
+# The evaluation protocol is lift_sim.yaml's (DESIGN.md; lift_sim_cpu.yaml describes it in
+# full), at NutAssemblySquare's robomimic horizon (lpsdata.sim.EVAL_HORIZON), success as the
 # environment's own _check_success.
 #
-# The paper pretrains on the three other robots (IIWA, UR5e, Kinova3). The Robotiq 85 grippers
-# of UR5e and Kinova3 stop with their pads about 5.6 cm apart, wider than the nut's 3.2 cm
-# handle, so they have no Square expert: the world model pretrains on IIWA's flow only; add
-# the two datasets to data.pretrain when their experts exist.
+# The paper pretrains on the three other robots (IIWA, UR5e, Kinova3). UR5e and Kinova3 have
+# no Square expert: their Robotiq 85 grippers stop with the fingertips about 5.6 cm apart,
+# wider than the nut's 3.2 cm handle (lpsdata/experts.py). Until they have one, the world
+# model pretrains on IIWA's flow only; add the two datasets to data.pretrain and
+# store_recipe.collect when they do.
 name: square_sim
 store: data/square_sim.zarr
 preset: small
@@ -40,14 +43,26 @@ pretrain:
 finetune:
   from_pretrained: true
   action_norm: minmax
+policy:
+  ckpt_every: 500
+  select: best_dev
+  select_episodes: 20
 eval:
-  episodes: 50
-  max_steps: 400
-  seeds: [0, 1, 2]
+  split: test
+  episodes: 25
+  seeds: [0, 1]
+train_seeds: [0, 1, 2]
+store_recipe:
+  collect:
+    - {task: NutAssemblySquare, robot: IIWA, episodes: 100, image_size: 84, seed: 0}
+    - {task: NutAssemblySquare, robot: Panda, episodes: 50, image_size: 84, seed: 0}
+  flow:
+    - {camera: robot0_eye_in_hand, method: dis-medium}
+  stats: true
 # The paper-style grid: BC (the policy alone), LPS* (world model trained on the target demos
 # only) and LPS-sim* (pretrained on the other robots, finetuned on the target), at 30 and
-# 50 target demos. The policy of a demo count is shared by its three rows and the pretrained
-# world model by every LPS-sim* row.
+# 50 target demos. The policy of a demo count (and training seed) is shared by its three rows
+# and the pretrained world model by every LPS-sim* row; LPS* is compute-matched.
 grid:
   - label: "30 demos"
     set: ["name=square_sim_30", "data.target_episodes=30", "stage_dirs.pretrain=runs/square_sim/pretrain"]
@@ -55,7 +70,8 @@ grid:
     names: {lps: "LPS-sim*"}
   - label: "30 demos"
     set: ["name=square_sim_30_scratch", "data.target_episodes=30", "finetune.from_pretrained=false",
-          "stage_dirs.policy=runs/square_sim_30/policy"]
+          "stage_dirs.policy=runs/lift_sim_30/policy"]
+    compute_matched: true
     methods: [lps]
     names: {lps: "LPS*"}
   - label: "50 demos"
@@ -64,6 +80,7 @@ grid:
     names: {lps: "LPS-sim*"}
   - label: "50 demos"
     set: ["name=square_sim_50_scratch", "data.target_episodes=50", "finetune.from_pretrained=false",
-          "stage_dirs.policy=runs/square_sim_50/policy"]
+          "stage_dirs.policy=runs/lift_sim_50/policy"]
+    compute_matched: true
     methods: [lps]
     names: {lps: "LPS*"}

@@ -1,28 +1,28 @@
 # -sim for TwoArmTransport: the paper's simulated cross-embodiment setting. The world model is
-# pretrained on robosuite TwoArmTransport demos of the other robots with optical flow of the wrist
-# (eye-in-hand) camera as the action, then finetuned on 50 Panda demos with the Panda's own
-# normalized actions. The policy and the value function train on the Panda demos.
+# pretrained on robosuite TwoArmTransport demos of the other robots (IIWA, UR5e, Kinova3; 100 each) with
+# optical flow of the wrist (eye-in-hand) camera as the action, then finetuned on 50 Panda
+# demos with the Panda's own normalized actions. The policy and the value function train on
+# the Panda demos.
 #
-# Build the store first:
-#
-#   for robot in IIWA UR5e Kinova3; do
-#     lps collect robosuite --store data/transport_sim.zarr --task TwoArmTransport --robot $robot --episodes 100
+# Build the store by hand (no store_recipe: there is no scripted expert to collect with):
+#   for robot in IIWA UR5e Kinova3 Panda; do
+#     lps ingest robosuite <robomimic-layout TwoArmTransport HDF5 of $robot> --store data/transport_sim.zarr --dataset TwoArmTransport_$robot
 #   done
-#   lps collect robosuite --store data/transport_sim.zarr --task TwoArmTransport --robot Panda --episodes 50
 #   lps flow compute --store data/transport_sim.zarr --camera robot0_eye_in_hand
 #   lps stats data/transport_sim.zarr
+# then `lps experiment manifests/transport_sim.yaml`.
 #
-# Then `lps train stage=all manifest=manifests/transport_sim.yaml`, or `lps experiment
-# manifests/transport_sim.yaml` for the paper-style grid below.
-#
-# Evaluation: TwoArmTransport's robomimic horizon (lpsdata.sim.EVAL_HORIZON), success as the
+# (`lps train stage=all manifest=manifests/transport_sim.yaml` trains one run on a built store.)
+# The evaluation protocol is lift_sim.yaml's (DESIGN.md; lift_sim_cpu.yaml describes it in
+# full), at TwoArmTransport's robomimic horizon (lpsdata.sim.EVAL_HORIZON), success as the
 # environment's own _check_success.
 #
-# Bimanual: two arms of the same robot, 14-D actions (arm 0's seven then arm 1's). No
-# scripted Transport expert exists yet (lpsdata/experts.py), so `lps collect robosuite
-# --task TwoArmTransport` refuses; the store can be built from robomimic-layout Transport
-# HDF5 files instead (`lps ingest robosuite FILE --store data/transport_sim.zarr --dataset
-# TwoArmTransport_<robot>`). The manifest describes the paper's setting for when it does.
+# Bimanual: two arms of the same robot facing each other (robosuite's opposed configuration),
+# a 14-D action (arm 0's seven numbers, then arm 1's: robot0_dx ... robot0_gripper,
+# robot1_dx ... robot1_gripper), proprio arm 0's block then arm 1's. The world model sees
+# arm 0's wrist camera; robot1_eye_in_hand, shouldercamera0/1 and agentview are the other
+# cameras. No scripted Transport expert exists yet (lpsdata/experts.py), so this manifest has
+# no store_recipe and `lps collect robosuite --task TwoArmTransport` refuses.
 name: transport_sim
 store: data/transport_sim.zarr
 preset: small
@@ -43,14 +43,19 @@ pretrain:
 finetune:
   from_pretrained: true
   action_norm: minmax
+policy:
+  ckpt_every: 500
+  select: best_dev
+  select_episodes: 20
 eval:
-  episodes: 50
-  max_steps: 700
-  seeds: [0, 1, 2]
+  split: test
+  episodes: 25
+  seeds: [0, 1]
+train_seeds: [0, 1, 2]
 # The paper-style grid: BC (the policy alone), LPS* (world model trained on the target demos
 # only) and LPS-sim* (pretrained on the other robots, finetuned on the target), at 30 and
-# 50 target demos. The policy of a demo count is shared by its three rows and the pretrained
-# world model by every LPS-sim* row.
+# 50 target demos. The policy of a demo count (and training seed) is shared by its three rows
+# and the pretrained world model by every LPS-sim* row; LPS* is compute-matched.
 grid:
   - label: "30 demos"
     set: ["name=transport_sim_30", "data.target_episodes=30", "stage_dirs.pretrain=runs/transport_sim/pretrain"]
@@ -58,7 +63,8 @@ grid:
     names: {lps: "LPS-sim*"}
   - label: "30 demos"
     set: ["name=transport_sim_30_scratch", "data.target_episodes=30", "finetune.from_pretrained=false",
-          "stage_dirs.policy=runs/transport_sim_30/policy"]
+          "stage_dirs.policy=runs/lift_sim_30/policy"]
+    compute_matched: true
     methods: [lps]
     names: {lps: "LPS*"}
   - label: "50 demos"
@@ -67,6 +73,7 @@ grid:
     names: {lps: "LPS-sim*"}
   - label: "50 demos"
     set: ["name=transport_sim_50_scratch", "data.target_episodes=50", "finetune.from_pretrained=false",
-          "stage_dirs.policy=runs/transport_sim_50/policy"]
+          "stage_dirs.policy=runs/lift_sim_50/policy"]
+    compute_matched: true
     methods: [lps]
     names: {lps: "LPS*"}

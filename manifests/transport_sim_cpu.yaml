@@ -1,18 +1,20 @@
 # The grid of manifests/transport_sim.yaml (BC / LPS* / LPS-sim* at 30 and 50 Panda demos) at the
-# budget of manifests/lift_sim_cpu.yaml (two CPU cores): the same model sizes, steps and
-# evaluation settings, with TwoArmTransport's evaluation horizon. Same store as transport_sim.yaml (build it
-# as that file says).
+# budget of manifests/lift_sim_cpu.yaml (two CPU cores), under the same protocol: the same
+# model sizes, steps, training seeds, dev selection and paired test episodes, at
+# TwoArmTransport's robomimic horizon (lpsdata.sim.EVAL_HORIZON). Same store as transport_sim.yaml.
 #
 #   lps experiment manifests/transport_sim_cpu.yaml
 #
-# Evaluation: TwoArmTransport's robomimic horizon (lpsdata.sim.EVAL_HORIZON), success as the
-# environment's own _check_success.
+# Cost: lift_sim_cpu.yaml's estimate, with longer episodes: the scripted demos are ~3x as long
+# as Lift's (benchmarks/results/expert_success.json), and a failed rollout runs the whole
+# horizon.
 #
-# Bimanual: two arms of the same robot, 14-D actions (arm 0's seven then arm 1's). No
-# scripted Transport expert exists yet (lpsdata/experts.py), so `lps collect robosuite
-# --task TwoArmTransport` refuses; the store can be built from robomimic-layout Transport
-# HDF5 files instead (`lps ingest robosuite FILE --store data/transport_sim.zarr --dataset
-# TwoArmTransport_<robot>`). The manifest describes the paper's setting for when it does.
+# Bimanual: two arms of the same robot facing each other (robosuite's opposed configuration),
+# a 14-D action (arm 0's seven numbers, then arm 1's: robot0_dx ... robot0_gripper,
+# robot1_dx ... robot1_gripper), proprio arm 0's block then arm 1's. The world model sees
+# arm 0's wrist camera; robot1_eye_in_hand, shouldercamera0/1 and agentview are the other
+# cameras. No scripted Transport expert exists yet (lpsdata/experts.py), so this manifest has
+# no store_recipe and `lps collect robosuite --task TwoArmTransport` refuses.
 name: transport_sim_cpu
 store: data/transport_sim.zarr
 preset: small
@@ -54,13 +56,15 @@ finetune:
   log_every: 50
   ckpt_every: 250
 policy:
-  steps: 2000
+  steps: 6000
   batch_size: 32
   lr: 3.0e-4
   warmup_steps: 100
   ema_decay: 0.995
   log_every: 25
-  ckpt_every: 250
+  ckpt_every: 1000
+  select: best_dev
+  select_episodes: 20
 value:
   mode: lps
   horizon: 16
@@ -71,13 +75,14 @@ value:
   log_every: 50
   ckpt_every: 250
 eval:
-  episodes: 50
-  seeds: [0, 1, 2]
+  split: test
+  episodes: 25
+  seeds: [0, 1]
   workers: 2
   num_plans: 16
   execute_steps: 8
-  max_steps: 700
   videos: 1
+train_seeds: [0, 1, 2]
 grid:
   - label: "30 demos"
     set: ["name=transport_sim_cpu_30", "data.target_episodes=30", "stage_dirs.pretrain=runs/transport_sim_cpu/pretrain"]
@@ -85,7 +90,8 @@ grid:
     names: {lps: "LPS-sim*"}
   - label: "30 demos"
     set: ["name=transport_sim_cpu_30_scratch", "data.target_episodes=30", "finetune.from_pretrained=false",
-          "stage_dirs.policy=runs/transport_sim_cpu_30/policy"]
+          "stage_dirs.policy=runs/lift_sim_cpu_30/policy"]
+    compute_matched: true
     methods: [lps]
     names: {lps: "LPS*"}
   - label: "50 demos"
@@ -94,6 +100,7 @@ grid:
     names: {lps: "LPS-sim*"}
   - label: "50 demos"
     set: ["name=transport_sim_cpu_50_scratch", "data.target_episodes=50", "finetune.from_pretrained=false",
-          "stage_dirs.policy=runs/transport_sim_cpu_50/policy"]
+          "stage_dirs.policy=runs/lift_sim_cpu_50/policy"]
+    compute_matched: true
     methods: [lps]
     names: {lps: "LPS*"}
