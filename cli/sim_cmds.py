@@ -17,14 +17,14 @@ DEFAULT_CAMERAS = "agentview,robot0_eye_in_hand"
 @user_errors
 def collect_robosuite_cmd(
     store: Path = store_option("Store to write (created if missing)."),
-    task: str = typer.Option("Lift", "--task", help="Task: Lift or PickPlaceCan."),
+    task: str = typer.Option("Lift", "--task", help="Task: Lift, PickPlaceCan, NutAssemblySquare or TwoArmTransport (bimanual; scripted experts: see lpsdata/experts.py)."),
     robot: str = typer.Option("Panda", "--robot", help="Robot: Panda, IIWA, UR5e or Kinova3."),
     episodes: int = typer.Option(100, "--episodes", "-n", help="Episodes to store for this seed (successful ones unless --keep-failed)."),
     dataset: Optional[str] = typer.Option(None, "--dataset", "-d", help="Dataset name in the store (default <task>_<robot>)."),
     cameras: Optional[list[str]] = cameras_option(f"Cameras to render (default {DEFAULT_CAMERAS})."),
     image_size: str = image_size_option("84", "Rendered image size in pixels."),
     seed: int = typer.Option(0, "--seed", help="Base seed: episode i uses a seed derived from (seed, i)."),
-    horizon: Optional[int] = typer.Option(None, "--horizon", help="Max steps per episode (default 200 Lift, 400 PickPlaceCan)."),
+    horizon: Optional[int] = typer.Option(None, "--horizon", help="Max steps per episode (default 200 Lift, 400 PickPlaceCan and NutAssemblySquare, 700 TwoArmTransport)."),
     control_freq: int = typer.Option(20, "--control-freq", help="Control frequency in Hz (the stored fps)."),
     keep_failed: bool = typer.Option(False, "--keep-failed", help="Also store episodes where the expert failed."),
     quiet: bool = quiet_option(),

@@ -116,7 +116,8 @@ def export_robomimic(
         arms = num_arms(spec.task)
         if spec.action_space.dim != 7 * arms:
             raise LpsError(
-                f"dataset {dataset!r} has {spec.action_space.dim}-dim actions; robomimic {spec.task} data has {7 * arms}"
+                f"dataset {dataset!r} has {spec.action_space.dim}-dim actions; "
+                f"robomimic {spec.task} data has {7 * arms}"
             )
         if ds.num_episodes == 0:
             raise LpsError(f"dataset {dataset!r} has no episodes")

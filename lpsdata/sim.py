@@ -191,7 +191,10 @@ class SimEnv:
         self.control_freq = int(control_freq)
         config = load_composite_controller_config(controller=None, robot=robot)
         self.arms = num_arms(task)
-        layout = {"robots": [robot] * self.arms, "env_configuration": BIMANUAL[task]} if self.arms > 1 else {"robots": robot}
+        if self.arms > 1:
+            layout = {"robots": [robot] * self.arms, "env_configuration": BIMANUAL[task]}
+        else:
+            layout = {"robots": robot}
         self.raw = suite.make(
             task,
             **layout,

@@ -21,7 +21,8 @@ files with the same name are two sources, the same file is the same source where
 and whatever its name (a re-run resumes). Each episode's info keeps the file's path.
 
 Per-frame arrays of a robosuite dataset: ``image_<cam>``, ``action`` (7: dx, dy, dz, dax, day,
-daz, gripper; kind ``eef_delta``; 14 for the bimanual Transport, arm 0's seven then arm 1's), ``reward`` (sparse task reward after the action),
+daz, gripper; kind ``eef_delta``; 14 for the bimanual Transport, arm 0's seven then arm 1's),
+``reward`` (sparse task reward after the action),
 ``proprio`` (``[eef_pos 3, eef_quat xyzw 4, gripper_qpos G]`` per arm; names in
 ``provenance["proprio_names"]``), ``state`` (MuJoCo flattened state at t, float64; ``state[0]``
 is the initial state) when the source has states. ``provenance["env"]`` holds the
