@@ -1,0 +1,110 @@
+# The grid of manifests/can_sim.yaml (BC / LPS* / LPS-sim* at 30 and 50 Panda demos) at the
+# budget of manifests/lift_sim_cpu.yaml (two CPU cores), under the same protocol: the same
+# model sizes, steps, training seeds, dev selection and paired test episodes, at
+# PickPlaceCan's robomimic horizon (lpsdata.sim.EVAL_HORIZON). Same store as can_sim.yaml.
+#
+#   lps experiment manifests/can_sim_cpu.yaml
+#
+# Cost: lift_sim_cpu.yaml's estimate, with longer episodes: the scripted demos are ~3x as long
+# as Lift's (benchmarks/results/expert_success.json), and a failed rollout runs the whole
+# horizon.
+#
+# The paper pretrains on the three other robots (IIWA, UR5e, Kinova3). UR5e and Kinova3 have
+# no Can expert: their Robotiq 85 grippers stop with the fingertips about 5.6 cm apart (the
+# gripper's linkage collides with itself in robosuite 1.5.2), wider than the 5 cm can
+# (lpsdata/experts.py). Until they have one, the world model pretrains on IIWA's flow only;
+# add the two datasets to data.pretrain and store_recipe.collect when they do.
+name: can_sim_cpu
+store: data/can_sim.zarr
+preset: small
+seed: 0
+data:
+  pretrain:
+    - {dataset: PickPlaceCan_IIWA, weight: 1.0}
+  target: PickPlaceCan_Panda
+  heldout_episodes: 0
+  camera: robot0_eye_in_hand
+  policy_cameras: [agentview, robot0_eye_in_hand]
+world_model:
+  image_size: 64
+  deter: 256
+  hidden: 256
+  stoch: 16
+  classes: 16
+  cnn_depth: 16
+  mlp_units: 128
+  flow_depth: 8
+  reward_bins: 63
+pretrain:
+  action_source: flow
+  steps: 2000
+  batch_size: 8
+  seq_len: 16
+  lr: 3.0e-4
+  log_every: 50
+  ckpt_every: 250
+finetune:
+  from_pretrained: true
+  action_norm: minmax
+  steps: 2000
+  batch_size: 8
+  seq_len: 16
+  lr: 3.0e-4
+  log_every: 50
+  ckpt_every: 250
+policy:
+  steps: 6000
+  batch_size: 32
+  lr: 3.0e-4
+  warmup_steps: 100
+  ema_decay: 0.995
+  log_every: 25
+  ckpt_every: 1000
+  select: best_dev
+  select_episodes: 20
+value:
+  mode: lps
+  horizon: 16
+  units: 64
+  layers: 2
+  steps: 500
+  batch_size: 16
+  log_every: 50
+  ckpt_every: 250
+eval:
+  split: test
+  episodes: 25
+  seeds: [0, 1]
+  workers: 2
+  num_plans: 16
+  execute_steps: 8
+  videos: 1
+train_seeds: [0, 1, 2]
+store_recipe:
+  collect:
+    - {task: PickPlaceCan, robot: IIWA, episodes: 100, image_size: 84, seed: 0}
+    - {task: PickPlaceCan, robot: Panda, episodes: 50, image_size: 84, seed: 0}
+  flow:
+    - {camera: robot0_eye_in_hand, method: dis-medium}
+  stats: true
+grid:
+  - label: "30 demos"
+    set: ["name=can_sim_cpu_30", "data.target_episodes=30", "stage_dirs.pretrain=runs/can_sim_cpu/pretrain"]
+    methods: [bc, lps]
+    names: {lps: "LPS-sim*"}
+  - label: "30 demos"
+    set: ["name=can_sim_cpu_30_scratch", "data.target_episodes=30", "finetune.from_pretrained=false",
+          "stage_dirs.policy=runs/lift_sim_cpu_30/policy"]
+    compute_matched: true
+    methods: [lps]
+    names: {lps: "LPS*"}
+  - label: "50 demos"
+    set: ["name=can_sim_cpu_50", "data.target_episodes=50", "stage_dirs.pretrain=runs/can_sim_cpu/pretrain"]
+    methods: [bc, lps]
+    names: {lps: "LPS-sim*"}
+  - label: "50 demos"
+    set: ["name=can_sim_cpu_50_scratch", "data.target_episodes=50", "finetune.from_pretrained=false",
+          "stage_dirs.policy=runs/lift_sim_cpu_50/policy"]
+    compute_matched: true
+    methods: [lps]
+    names: {lps: "LPS*"}
