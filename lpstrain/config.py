@@ -108,7 +108,7 @@ class CollectRecipe:
     """Scripted robosuite demos collected into the store (``lps collect robosuite``)."""
 
     task: str
-    """robosuite task (``Lift``, ``PickPlaceCan``)."""
+    """robosuite task (one of ``lpsdata.sim.TASKS``: Lift, PickPlaceCan, NutAssemblySquare, TwoArmTransport)."""
     robot: str
     """Robot (``Panda``, ``IIWA``, ``UR5e``, ``Kinova3``)."""
     episodes: int
