@@ -121,7 +121,20 @@ def point_selected(run_dir: Path, step: int) -> Path:
 
 def run_select(cfg) -> Path:
     """Dev learning curve of the finished policy run of ``cfg`` and its selected checkpoint;
-    returns the policy run directory."""
+    returns the policy run directory. Under torchrun (``stage=all``) rank 0 alone selects (it
+    writes the run's ``selection/`` and ``checkpoints/selected``); the other ranks wait for it."""
+    from lpstrain.distributed import barrier, init_distributed
+    from lpstrain.runs import resolve_device
+    from lpstrain.value.train import require_done
+
+    dist = init_distributed(resolve_device(cfg.device))
+    run_dir = select_policy(cfg) if dist.is_main else require_done(cfg, "policy")
+    barrier(dist)
+    return run_dir
+
+
+def select_policy(cfg) -> Path:
+    """The selection itself, in one process (see :func:`run_select`)."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from multiprocessing import get_context
 
