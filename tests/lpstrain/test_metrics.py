@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 
 import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -28,7 +29,13 @@ def test_log_writes_jsonl_and_tensorboard_and_a_resume_replaces_the_rows_after_i
         f.write('{"step": 5, "train/lo')  # torn by a kill
     assert scalars(tmp_path / "r", "train/loss") == [(1, 9.0), (2, 8.0), (3, 7.0), (4, 6.0)]
 
-    # a new process resumed from the step-2 checkpoint logs step 3 again
+    # a new process resumed from the step-2 checkpoint logs step 3 again. TensorBoard reads
+    # event files in name order, and a name starts with its creation second (then host, pid and
+    # a per-process counter): a resumed process always starts in a later second, so this one does
+    # too (in the same second the counter decides, and "...10" sorts before "...9")
+    started = int(time.time())
+    while int(time.time()) == started:
+        time.sleep(0.05)
     again = Run(tmp_path / "r")
     again.log(3, {"train/loss": 0.5})
     again.log(4, **{"train/loss": 0.25})
