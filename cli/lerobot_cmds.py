@@ -37,15 +37,7 @@ def ingest_lerobot_cmd(
     cfg = LeRobotConfig(image_size=parse_image_size(image_size) if image_size else None, task=task,
                         embodiment=embodiment, episodes=picked)
     r = ingest_lerobot(source, store, dataset, cfg, progress=not quiet, skip_bad=skip_bad)
-    lines = [f"{r.dataset}: {r.episodes_added} episode(s) added ({r.frames_added} frames), "
-             f"{r.episodes_existing} already in the store; {r.seconds:.1f} s"]
-    if r.worst_skew_s:
-        lines.append(f"worst video timestamp skew: {r.worst_skew_s * 1000:.2f} ms")
-    lines += [f"note: {n}" for n in r.notes]
-    if r.skipped:
-        lines.append(f"skipped {len(r.skipped)} episode(s):")
-        lines += [f"  {Path(u).name}: {why}" for u, why in r.skipped]
-    typer.echo("\n".join(lines))
+    typer.echo(r.summary(unit="episode"))
 
 
 @export_app.command("lerobot")

@@ -758,16 +758,19 @@ class IngestReport:
     notes: list[str] = field(default_factory=list)
     seconds: float = 0.0
 
-    def summary(self) -> str:
+    def summary(self, unit: str = "file") -> str:
+        """What the CLI prints. ``unit``: what the ingest's work items are (``file``, or
+        ``episode`` for a source whose items are the episodes of one dataset)."""
+        files = f"{len(self.files_ok)} file(s) ingested, " if unit == "file" else ""
         lines = [
-            f"{self.dataset}: {len(self.files_ok)} file(s) ingested, {self.episodes_added} episode(s) added "
+            f"{self.dataset}: {files}{self.episodes_added} episode(s) added "
             f"({self.frames_added} frames), {self.episodes_existing} already in the store; {self.seconds:.1f} s"
         ]
         if self.worst_skew_s:
             lines.append(f"worst timestamp skew: {self.worst_skew_s * 1000:.1f} ms")
         lines += [f"note: {n}" for n in self.notes]
         if self.skipped:
-            lines.append(f"skipped {len(self.skipped)} file(s):")
+            lines.append(f"skipped {len(self.skipped)} {unit}(s):")
             lines += [f"  {f}: {why}" for f, why in self.skipped]
         return "\n".join(lines)
 
