@@ -418,8 +418,6 @@ def generic_layout(
 
 def resolve_cameras(source: TfdsSource, layout: Layout) -> dict[str, str]:
     """Store camera -> the dataset's image key, checked against ``features.json``."""
-    import tensorflow_datasets as tfds  # noqa: PLC0415
-
     out = {}
     for cam, candidates in layout.cameras.items():
         key = next((k for k in candidates if k in source.step_features), None)

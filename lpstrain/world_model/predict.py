@@ -25,7 +25,7 @@ import torch.nn.functional as F
 
 from lpsdata import viz
 from lpsdata.errors import LpsError
-from lpsdata.schema import flow_key, image_key
+from lpsdata.schema import image_key
 from lpstrain.world_model.model import WorldModel, to_float_images
 
 
