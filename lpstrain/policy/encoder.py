@@ -94,8 +94,9 @@ class ImageEncoder(nn.Module):
 
 def crop_images(x: torch.Tensor, size: int, random: bool, generator: torch.Generator | None = None,
                 shard: Shard | None = None) -> torch.Tensor:
-    """Square crops of side ``size`` from (N, C, H, W): an independent random offset per image
-    when ``random`` (under ``shard``: the offsets of this block of a global batch), else the centre."""
+    """Square crops of side ``size`` from (N, C, H, W) (any dtype): an independent random offset
+    per image when ``random`` (under ``shard``: the offsets of this block of a global batch),
+    else the centre."""
     n, c, h, w = x.shape
     if size >= h and size >= w:
         return x
@@ -103,14 +104,11 @@ def crop_images(x: torch.Tensor, size: int, random: bool, generator: torch.Gener
         top, left = (h - size) // 2, (w - size) // 2
         return x[:, :, top : top + size, left : left + size]
     dev = generator.device if generator is not None else x.device
-    top = draw_rows(lambda m: torch.randint(0, h - size + 1, (m,), generator=generator, device=dev), n, shard).to(x.device)
-    left = draw_rows(lambda m: torch.randint(0, w - size + 1, (m,), generator=generator, device=dev), n, shard).to(x.device)
-    ar = torch.arange(size, device=x.device)
-    rows = (top[:, None] + ar)[:, None, :, None]  # (N, 1, S, 1)
-    cols = (left[:, None] + ar)[:, None, None, :]  # (N, 1, 1, S)
-    idx = torch.arange(n, device=x.device)[:, None, None, None]
-    chan = torch.arange(c, device=x.device)[None, :, None, None]
-    return x[idx, chan, rows, cols]
+    top = draw_rows(lambda m: torch.randint(0, h - size + 1, (m,), generator=generator, device=dev), n, shard)
+    left = draw_rows(lambda m: torch.randint(0, w - size + 1, (m,), generator=generator, device=dev), n, shard)
+    # one slice per image: on the CPU, 8x faster than one advanced-indexing gather of the batch
+    # (benchmarks/policy_speed.py --baseline-rev); the same pixels
+    return torch.stack([x[i, :, t : t + size, l : l + size] for i, (t, l) in enumerate(zip(top.tolist(), left.tolist()))])
 
 
 class ObsEncoder(nn.Module):
@@ -149,11 +147,18 @@ class ObsEncoder(nn.Module):
 
     def prepare_images(self, img: torch.Tensor, generator: torch.Generator | None = None,
                        shard: Shard | None = None) -> torch.Tensor:
-        """uint8 (M, H, W, 3) -> float (M, 3, S, S) in [-1, 1], resized and cropped."""
-        x = img.permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
+        """uint8 (M, H, W, 3) -> float (M, 3, S, S) in [-1, 1], resized and cropped, in the
+        channels-last memory format (the convolutions' fast layout on the CPU)."""
+        x = img.permute(0, 3, 1, 2)
         if x.shape[-2:] != (self.image_size, self.image_size):
+            x = x.float().div_(127.5).sub_(1.0)
             x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear", antialias=True, align_corners=False)
-        return crop_images(x, self.crop_size, random=self.training, generator=generator, shard=shard)
+            x = crop_images(x, self.crop_size, random=self.training, generator=generator, shard=shard)
+        else:
+            # at the stored size the crop comes first: a quarter of the bytes to convert, same values
+            x = crop_images(x, self.crop_size, random=self.training, generator=generator, shard=shard)
+            x = x.float().div_(127.5).sub_(1.0)
+        return x.contiguous(memory_format=torch.channels_last)
 
     def forward(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None,
                 shard: Shard | None = None) -> torch.Tensor:

@@ -1,0 +1,108 @@
+"""The policy encoder's speed-ups keep its numbers: per-image slicing crops take the pixels a
+batched gather takes, cropping before the float conversion gives the values of converting
+first, and channels-last convolutions give the contiguous layout's features, gradients and
+training losses to float tolerance."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+
+from lpsdata.stats import Normalizer
+from lpstrain.config import load_config
+from lpstrain.distributed import Shard
+from lpstrain.policy.encoder import ImageEncoder, crop_images
+from lpstrain.policy.model import DiffusionPolicy
+
+CAMS = ["agentview", "robot0_eye_in_hand"]
+
+
+def _gather_crops(x, size, top, left):
+    """The crops by one advanced-indexing gather of the whole batch (the definition)."""
+    n, c = x.shape[:2]
+    ar = torch.arange(size)
+    rows = (top[:, None] + ar)[:, None, :, None]
+    cols = (left[:, None] + ar)[:, None, None, :]
+    return x[torch.arange(n)[:, None, None, None], torch.arange(c)[None, :, None, None], rows, cols]
+
+
+def test_slicing_crops_are_the_gathered_crops_for_the_same_draws():
+    x = torch.randint(0, 256, (6, 3, 20, 24), dtype=torch.uint8)
+    for shard in (None, Shard(1, 2)):
+        g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
+        got = crop_images(x, 16, True, g1, shard)
+        m = 6 if shard is None else 12
+        top = torch.randint(0, 20 - 16 + 1, (m,), generator=g2)
+        left = torch.randint(0, 24 - 16 + 1, (m,), generator=g2)
+        if shard is not None:
+            top, left = top[shard.block(6)], left[shard.block(6)]
+        assert got.dtype == torch.uint8 and got.shape == (6, 3, 16, 16)
+        assert torch.equal(got, _gather_crops(x, 16, top, left))
+    centre = crop_images(x, 16, False)
+    assert torch.equal(centre, x[:, :, 2:18, 4:20])
+
+
+def _policy(seed=0):
+    cfg = load_config(None, ["preset=tiny"]).policy
+    an = Normalizer({"min": [-1.0] * 7, "max": [1.0] * 7}, "minmax")
+    pn = Normalizer({"min": [-1.0] * 9, "max": [1.0] * 9}, "minmax")
+    torch.manual_seed(seed)
+    return DiffusionPolicy(cfg, CAMS, 7, an, 9, pn)
+
+
+def test_crop_before_conversion_gives_the_values_of_converting_first():
+    policy = _policy()
+    enc = policy.encoder
+    img = torch.randint(0, 256, (5, enc.image_size, enc.image_size, 3), dtype=torch.uint8)
+    for training in (True, False):
+        enc.train(training)
+        got = enc.prepare_images(img, torch.Generator().manual_seed(1))
+        ref = crop_images(img.permute(0, 3, 1, 2).float().div(127.5).sub(1.0), enc.crop_size, training,
+                          torch.Generator().manual_seed(1))
+        assert got.is_contiguous(memory_format=torch.channels_last)
+        assert torch.equal(got, ref)
+
+
+def test_channels_last_features_and_gradients_match_the_contiguous_layout():
+    torch.manual_seed(0)
+    net = ImageEncoder([16, 32, 64, 128], 32, 64)
+    twin = copy.deepcopy(net)
+    x = torch.randn(8, 3, 76, 76)
+    out_cl = net(x.contiguous(memory_format=torch.channels_last))
+    out = twin(x.contiguous())
+    assert torch.allclose(out_cl, out, atol=1e-5, rtol=1e-4)
+    out_cl.square().sum().backward()
+    out.square().sum().backward()
+    for (name, a), b in zip(net.named_parameters(), twin.parameters()):
+        if a.grad is None:
+            assert b.grad is None, name
+            continue
+        assert torch.allclose(a.grad, b.grad, atol=1e-4, rtol=1e-3), name
+
+
+def test_training_losses_on_a_fixed_batch_match_the_contiguous_layout():
+    """Five AdamW steps on one batch: the encoder's channels-last input against the same policy
+    fed contiguous images (the layout before the speed-up)."""
+    a, b = _policy(), _policy()
+    rng = np.random.default_rng(0)
+    s = a.encoder.image_size
+    batch = {f"image_{c}": torch.from_numpy(rng.integers(0, 256, (8, 2, s, s, 3), dtype=np.uint8)) for c in CAMS}
+    batch["proprio"] = torch.from_numpy(rng.uniform(-1, 1, (8, 2, 9)).astype(np.float32))
+    batch["action"] = torch.from_numpy(rng.uniform(-1, 1, (8, a.pred_horizon, 7)).astype(np.float32))
+    prepare = b.encoder.prepare_images
+    b.encoder.prepare_images = lambda img, g=None, sh=None: prepare(img, g, sh).contiguous()
+    losses = {}
+    for name, p in (("channels_last", a), ("contiguous", b)):
+        opt = torch.optim.AdamW([q for q in p.parameters() if q.requires_grad], lr=1e-3)
+        p.train()
+        losses[name] = []
+        for step in range(5):
+            loss = p.compute_loss(batch, torch.Generator().manual_seed(step))
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            losses[name].append(float(loss.detach()))
+    assert losses["channels_last"][-1] < losses["channels_last"][0]
+    np.testing.assert_allclose(losses["channels_last"], losses["contiguous"], rtol=1e-3)
