@@ -26,10 +26,8 @@ import numpy as np
 import torch
 
 from lpsdata.store import Store
-from lpstrain.policy.model import load_policy
 from lpstrain.steering import Steering
-from lpstrain.value.model import load_value
-from lpstrain.world_model.model import load_world_model
+from lpstrain.training import load_checkpoint
 
 
 @torch.no_grad()
@@ -65,11 +63,12 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     run = Path(args.run)
-    policy = load_policy(args.policy or run / "policy")
-    wm, info = load_world_model(run / "finetune")
-    value, vinfo = load_value(args.value or run / "value")
-    context = vinfo["meta"].get("context", 4)
-    steer = Steering(wm, info["normalizer"], policy, value, num_plans=args.plans, horizon=args.horizon, context=context,
+    policy = load_checkpoint(args.policy or run / "policy", "policy").model
+    loaded_wm = load_checkpoint(run / "finetune", "world_model")
+    loaded_value = load_checkpoint(args.value or run / "value", "value")
+    wm = loaded_wm.model
+    context = loaded_value.meta.get("context", 4)
+    steer = Steering(wm, loaded_wm.normalizer, policy, loaded_value.model, num_plans=args.plans, horizon=args.horizon, context=context,
                      generator=torch.Generator().manual_seed(args.seed))
     rng = np.random.default_rng(args.seed)
     rows, chosen_dev, expert_dev = [], [], []

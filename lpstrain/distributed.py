@@ -27,7 +27,7 @@ import torch.distributed as dist
 from torch.utils.data import Sampler
 
 from lpsdata.errors import LpsError
-from lpsdata.loader import StepBatchSampler, WindowDataset, collate
+from lpsdata.loader import StepBatchSampler
 
 
 @dataclass(frozen=True)
@@ -130,18 +130,6 @@ class RankBatches(Sampler[list[int]]):
     def __iter__(self) -> Iterator[list[int]]:
         for batch in self.batches:
             yield batch[self.shard.block(self.n)]
-
-
-def step_loader(dataset: WindowDataset, batch_size: int, num_steps: int, start_step: int, seed: int, info: DistInfo,
-                key: str, num_workers: int = 0, collate_fn=collate) -> torch.utils.data.DataLoader:
-    """This rank's part of the batches of steps ``start_step .. num_steps-1``: the batch of step
-    ``k`` depends only on ``(seed, k)``, whatever the number of ranks. ``key`` names the
-    manifest's batch size in the error for a batch that does not split over the ranks."""
-    sampler = RankBatches(StepBatchSampler(dataset, batch_size, num_steps, start_step=start_step, seed=seed), info, key)
-    return torch.utils.data.DataLoader(
-        dataset, batch_sampler=sampler, num_workers=num_workers, collate_fn=collate_fn,
-        prefetch_factor=4 if num_workers > 0 else None,
-    )
 
 
 def draw_rows(sample: Callable[[int], torch.Tensor], n: int, shard: Shard | None) -> torch.Tensor:

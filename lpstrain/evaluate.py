@@ -38,6 +38,7 @@ import numpy as np
 import torch
 
 from lpsdata.errors import LpsError
+from lpstrain.training import load_checkpoint, require_done, value_run_name
 
 SPLIT_SEED_BASE = {"dev": 2_000_000, "test": 3_000_000}
 """Base seed of evaluation seed 0 of each split (the module docstring gives every stream)."""
@@ -89,16 +90,14 @@ def steering_planner(method: str, cfg, policy, device):
     if method not in METHODS or method == "bc":
         raise LpsError(f"unknown steering method {method!r} (valid: {', '.join(METHODS[1:])})")
     from lpstrain.steering import Steering
-    from lpstrain.value.model import load_value
-    from lpstrain.value.train import require_done, value_run_name
-    from lpstrain.world_model.model import load_world_model
 
-    wm, info = load_world_model(require_done(cfg, "finetune"), device)
-    rv, rv_info = load_value(require_done(cfg, value_run_name(method)), device)
+    loaded_wm = load_checkpoint(require_done(cfg, "finetune"), "world_model", device)
+    loaded_value = load_checkpoint(require_done(cfg, value_run_name(method)), "value", device)
+    wm = loaded_wm.model
     ec = cfg.eval
     # start states filtered as the value's training filtered them (older checkpoints: 4 frames)
-    context = rv_info["meta"].get("context", 4) if ec.filter == "context" else None
-    steering = Steering(wm, info["normalizer"], policy, rv, num_plans=ec.num_plans, horizon=ec.execute_steps,
+    context = loaded_value.meta.get("context", 4) if ec.filter == "context" else None
+    steering = Steering(wm, loaded_wm.normalizer, policy, loaded_value.model, num_plans=ec.num_plans, horizon=ec.execute_steps,
                         weighting=ec.weighting, discount=ec.score_discount, context=context)
     cam = f"image_{wm.camera}"
 
@@ -120,7 +119,6 @@ def job_key(cfg, method: str) -> dict[str, Any]:
     import dataclasses
 
     from lpstrain.runs import find_checkpoint
-    from lpstrain.value.train import value_run_name
 
     skip = {"methods", "seeds", "workers"} | (STEERING_SETTINGS if method == "bc" else set())
     settings = {k: v for k, v in dataclasses.asdict(cfg.eval).items() if k not in skip}
@@ -139,16 +137,14 @@ def run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int |
     """The episodes of one method at one evaluation seed, in a simulator of its own."""
     from lpsdata.sim import make_env_from_dataset
     from lpstrain.data import target_spec
-    from lpstrain.policy.model import load_policy
     from lpstrain.policy.rollout import rollout_policy
     from lpstrain.runs import resolve_device, seed_everything
-    from lpstrain.value.train import require_done
 
     if threads:
         torch.set_num_threads(threads)
     ec = cfg.eval
     device = resolve_device(cfg.device)
-    policy = load_policy(require_done(cfg, "policy"), device)
+    policy = load_checkpoint(require_done(cfg, "policy"), "policy", device).model
     cams = list(dict.fromkeys([*policy.cameras, *([cfg.data.camera] if method != "bc" else [])]))
     if ec.split is None or ec.max_steps is None:
         raise LpsError("run_job needs a config from resolve_eval (a concrete eval.split and eval.max_steps)")

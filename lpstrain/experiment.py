@@ -27,6 +27,7 @@ from typing import Any
 
 from lpsdata.errors import LpsError
 from lpstrain.config import ExperimentConfig, GridVariant, load_config
+from lpstrain.training import value_run_name
 
 STEERING = ("lps", "vanilla", "bootstrap")
 
@@ -69,8 +70,6 @@ def variant_overrides(manifest: str | Path, v: GridVariant, index: int, override
 
 def grid_runs(manifest: str | Path, overrides: list[str] | None = None) -> list[SeedRun]:
     """Every (variant, training seed) of a manifest's grid, resolved."""
-    from lpstrain.value.train import value_run_name
-
     overrides = list(overrides or [])
     base = load_config(manifest, overrides)
     if not base.grid:

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from lpsdata.errors import LpsError
+from lpstrain.training import value_run_name
 
 LABELS = {"bc": "BC (Diffusion Policy)", "lps": "LPS", "vanilla": "LPS, vanilla value", "bootstrap": "LPS, bootstrap value"}
 VALUE_DIAGNOSTICS = ("value/cos_sim", "value/penalty", "value/return_expert", "value/return_policy")
@@ -148,7 +149,6 @@ def experiment_rows(evals: list[tuple[Any, dict[str, Any]]]) -> list[dict[str, A
     """One row per (variant, method) from ``[(SeedRun, evaluate() result)]``."""
     from lpstrain.policy.select import read_selection
     from lpstrain.significance import mean_std, steps_to_success
-    from lpstrain.value.train import value_run_name
 
     order: list[tuple[int, str]] = []
     by_row: dict[tuple[int, str], list[tuple[Any, dict[str, Any]]]] = {}

@@ -71,13 +71,6 @@ def resolve_device(name: str = "auto") -> torch.device:
     return dev
 
 
-def autocast(device: torch.device, enabled: bool):
-    """bfloat16 autocast on CUDA when enabled; a no-op context on the CPU."""
-    if enabled and device.type == "cuda":
-        return torch.autocast("cuda", dtype=torch.bfloat16)
-    return torch.autocast("cpu", enabled=False)
-
-
 # ---------------------------------------------------------------------------- tensors <-> files
 def _flatten_state(prefix: str, obj: Any, tensors: dict[str, torch.Tensor]) -> Any:
     """Move every tensor of a nested state into ``tensors``; return the JSON skeleton."""

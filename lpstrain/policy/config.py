@@ -65,6 +65,9 @@ class PolicyConfig:
     """Steps between metrics.jsonl rows."""
     ckpt_every: int = 2000
     """Steps between checkpoints (a last one is always written)."""
+    keep_checkpoints: int = 0
+    """Newest checkpoints kept on disk (older ones are deleted after a new one is whole); 0: all
+    (``select=best_dev`` and the learning curve choose among the kept ones)."""
     amp: bool = True
     """bfloat16 autocast on CUDA (ignored on the CPU)."""
     select: Literal["last", "best_dev"] = "last"
@@ -78,7 +81,7 @@ class PolicyConfig:
         positive(self, "obs_horizon", "pred_horizon", "action_horizon", "image_size", "encoder_blocks", "num_keypoints",
                  "image_feature_dim", "kernel_size", "n_groups", "step_embed_dim", "train_timesteps",
                  "inference_steps", "steps", "batch_size", "lr", "log_every", "ckpt_every")
-        non_negative(self, "warmup_steps", "grad_clip", "weight_decay")
+        non_negative(self, "warmup_steps", "grad_clip", "weight_decay", "keep_checkpoints")
         fraction(self, "crop", zero=False)
         fraction(self, "ema_decay")
         positive_items(self, "encoder_channels", "down_dims")

@@ -10,7 +10,6 @@ Actions go in and come out in the dataset's units; inside, they are min/max norm
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -189,7 +188,7 @@ class DiffusionPolicy(nn.Module):
 
     # ------------------------------------------------------------------ persistence
     def build_meta(self) -> dict[str, Any]:
-        """What :func:`load_policy` needs besides the weights and the stats."""
+        """What :func:`policy_from_meta` needs besides the weights and the stats."""
         meta = dict(self.meta)
         meta.update({
             "kind": "diffusion_policy",
@@ -208,30 +207,13 @@ class DiffusionPolicy(nn.Module):
 
 
 def policy_from_meta(meta: dict[str, Any], stats: dict[str, Any]) -> DiffusionPolicy:
-    """An untrained policy with the architecture and normalizers a checkpoint describes."""
+    """An untrained policy with the architecture and normalizers a checkpoint's ``meta.json``
+    and ``stats.json`` describe; :func:`lpstrain.training.load_checkpoint` loads its weights."""
     from lpstrain.config import from_dict
 
-    if meta.get("kind") != "diffusion_policy":
-        raise LpsError(f"checkpoint is not a diffusion policy (meta.json kind={meta.get('kind')!r})")
     cfg = from_dict(PolicyConfig, meta["policy"], "checkpoint meta.json", "policy.")
     pn = Normalizer.from_json(stats["proprio"]) if stats.get("proprio") else None
     policy = DiffusionPolicy(cfg, meta["cameras"], int(meta["action_dim"]), Normalizer.from_json(stats["action"]),
                              int(meta["proprio_dim"]), pn)
     policy.meta = {k: v for k, v in meta.items() if k not in ("kind", "cameras", "action_dim", "proprio_dim", "policy")}
     return policy
-
-
-def load_policy(path: str | Path, device: str | torch.device = "cpu", weights: str = "ema") -> DiffusionPolicy:
-    """A trained policy from a run directory (its ``checkpoints/last``) or a checkpoint
-    directory: the EMA weights (``weights="model"``: the raw ones) and the normalizer, in
-    eval mode on ``device``."""
-    from lpstrain.runs import find_checkpoint, load_weights, read_checkpoint_json, resolve_device
-
-    ckpt = find_checkpoint(path)
-    meta = read_checkpoint_json(ckpt, "meta.json")
-    stats = read_checkpoint_json(ckpt, "stats.json")
-    policy = policy_from_meta(meta, stats)
-    load_weights(ckpt / "model.safetensors", {weights: policy})
-    policy.checkpoint = ckpt
-    dev = resolve_device(device) if isinstance(device, str) else device
-    return policy.to(dev).eval()

@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from lpsdata.errors import LpsError
 from lpsdata.viz import caption_frame, write_video
+from lpstrain.training import load_checkpoint
 
 if TYPE_CHECKING:
     from lpstrain.steering import Decision
@@ -189,13 +190,13 @@ def rollout_run(
     ``seed`` differs from scripted collection's (0), so that episodes start from other initial
     states than the demos."""
     from lpsdata.sim import make_env
-    from lpstrain.policy.model import load_policy
 
-    policy = load_policy(run_dir, device)
-    env_settings = policy.meta.get("env")
+    loaded = load_checkpoint(run_dir, "policy", device)
+    policy = loaded.model
+    env_settings = loaded.meta.get("env")
     if not env_settings:
         raise LpsError(
-            f"{policy.checkpoint}: the policy's dataset {policy.meta.get('dataset')!r} has no simulator "
+            f"{loaded.checkpoint}: the policy's dataset {loaded.meta.get('dataset')!r} has no simulator "
             "settings (provenance.env): it was not collected in robosuite"
         )
     steps = int(max_steps if max_steps is not None else env_settings["horizon"])
@@ -208,8 +209,8 @@ def rollout_run(
         res = rollout_policy(policy, env, episodes, seed=seed, max_steps=steps, video_dir=video_dir)
     finally:
         env.close()
-    res.update({"checkpoint": str(policy.checkpoint), "task": env_settings["task"], "robot": env_settings["robot"],
-                "max_steps": steps, "seed": seed, "train_episodes": policy.meta.get("train_episodes")})
+    res.update({"checkpoint": str(loaded.checkpoint), "task": env_settings["task"], "robot": env_settings["robot"],
+                "max_steps": steps, "seed": seed, "train_episodes": loaded.meta.get("train_episodes")})
     if out is not None:
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(json.dumps(res, indent=2))

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from lpsdata.errors import LpsError
+from lpstrain.training import load_checkpoint, require_done
 
 DEV_SEED = 0
 """Evaluation seed (of the dev stream) whose episodes the selection rolls out."""
@@ -82,19 +83,18 @@ def rollout_checkpoints(cfg, ckpts: list[str], episodes: int, max_steps: int, ba
 
     from lpsdata.sim import make_env_from_dataset
     from lpstrain.data import target_spec
-    from lpstrain.policy.model import load_policy
     from lpstrain.policy.rollout import rollout_policy
     from lpstrain.runs import resolve_device, seed_everything
 
     if threads:
         torch.set_num_threads(threads)
     device = resolve_device(cfg.device)
-    policy = load_policy(ckpts[0], device)
+    policy = load_checkpoint(ckpts[0], "policy", device).model
     env = make_env_from_dataset(target_spec(cfg), seed=base_seed, cameras=list(policy.cameras), horizon=max_steps)
     out = []
     try:
         for i, ckpt in enumerate(ckpts):
-            policy = policy if i == 0 else load_policy(ckpt, device)
+            policy = policy if i == 0 else load_checkpoint(ckpt, "policy", device).model
             seed_everything(base_seed)
             out.append(rollout_policy(policy, env, episodes, seed=base_seed, max_steps=max_steps, video_dir=None,
                                       videos=0, desc=f"select {Path(ckpt).name}", position=position))
@@ -125,7 +125,6 @@ def run_select(cfg) -> Path:
     writes the run's ``selection/`` and ``checkpoints/selected``); the other ranks wait for it."""
     from lpstrain.distributed import barrier, init_distributed
     from lpstrain.runs import resolve_device
-    from lpstrain.value.train import require_done
 
     dist = init_distributed(resolve_device(cfg.device))
     run_dir = select_policy(cfg) if dist.is_main else require_done(cfg, "policy")
@@ -139,7 +138,6 @@ def select_policy(cfg) -> Path:
     from multiprocessing import get_context
 
     from lpstrain.evaluate import eval_horizon, split_base_seed
-    from lpstrain.value.train import require_done
 
     pc = cfg.policy
     run_dir = require_done(cfg, "policy")

@@ -2,7 +2,7 @@
 
 Per step: a batch of windows (observation frames ``t-1, t``, actions ``a_t .. a_{t+15}``), the
 DDPM loss with random crops, AdamW (linear warmup, cosine decay), gradient clipping and an EMA
-of the weights (the EMA is what :func:`load_policy` loads). Everything random in step ``k``
+of the weights (the EMA is what :func:`lpstrain.training.load_checkpoint` loads). Everything random in step ``k``
 (the batch, the crops, the noise, the diffusion steps) is drawn from ``(seed, k)``, so a
 resumed run continues exactly as an uninterrupted one would, and under ``torchrun`` N ranks
 (each on its block of the batch, gradients averaged) train as one process does.
@@ -24,10 +24,11 @@ from lpsdata.errors import LpsError
 from lpsdata.loader import MixtureEntry, WindowDataset
 from lpsdata.stats import Normalizer, get_stats
 from lpstrain.data import target_entry, target_split
-from lpstrain.distributed import barrier, data_parallel, finish, init_distributed, local_device, mean_over_ranks, step_loader
+from lpstrain.distributed import barrier, data_parallel, finish, init_distributed, local_device, mean_over_ranks
 from lpstrain.metrics import StepTimer, announce, header, progress
 from lpstrain.policy.model import DiffusionPolicy
-from lpstrain.runs import Run, autocast, resolve_device, seed_everything
+from lpstrain.runs import Run, resolve_device, seed_everything
+from lpstrain.training import Checkpoints, Stream, autocast, step_loader, step_seed
 
 
 class PolicyWindows(TorchDataset):
@@ -84,11 +85,6 @@ class PolicyWindows(TorchDataset):
         out["episode"] = lo["episode"]
         out["start"] = lo["start"]
         return out
-
-
-def step_seed(seed: int, step: int) -> int:
-    """Seed of the model-side randomness (crops, noise, diffusion steps) of training step ``step``."""
-    return int(np.random.SeedSequence([int(seed), int(step), 7]).generate_state(1, dtype=np.uint64)[0]) >> 1
 
 
 def lr_at(step: int, cfg) -> float:
@@ -166,7 +162,9 @@ def run_policy(cfg) -> Path:
     dist.local_batch(pc.batch_size, "policy.batch_size")  # before anything is written
     run.start(cfg.to_dict())
     step, _ = run.restore({"model": policy, "ema": ema}, {"adamw": opt})
-    ckpt_args = dict(config=cfg.to_dict(), stats=policy.stats_json(), meta=policy.build_meta())
+    ckpts = Checkpoints(run, {"model": policy, "ema": ema}, {"adamw": opt}, start=step, total=pc.steps, every=pc.ckpt_every,
+                        keep_last=pc.keep_checkpoints, config=cfg.to_dict(), stats=policy.stats_json(),
+                        meta=policy.build_meta())
     loader = step_loader(dataset, pc.batch_size, pc.steps, step, cfg.seed, dist, "policy.batch_size", cfg.data.num_workers)
     loss_fn = data_parallel(policy, device, dist, "compute_loss")
     n_params = sum(p.numel() for p in policy.parameters())
@@ -175,12 +173,11 @@ def run_policy(cfg) -> Path:
     bar = progress("policy", pc.steps, step, dist.is_main)
     losses: list[float] = []
     timer = StepTimer()
-    saved = step
     for batch in loader:
         lr = lr_at(step, pc)
         for group in opt.param_groups:
             group["lr"] = lr
-        gen = torch.Generator(device=device).manual_seed(step_seed(cfg.seed, step))
+        gen = torch.Generator(device=device).manual_seed(step_seed(cfg.seed, step, Stream.POLICY))
         with autocast(device, pc.amp):
             loss = loss_fn(batch, gen, dist.shard)
         opt.zero_grad(set_to_none=True)
@@ -198,11 +195,8 @@ def run_policy(cfg) -> Path:
             run.log(step, row)
             bar.set_postfix(loss=f"{row['train/loss']:.4f}")
             losses = []
-        if step % pc.ckpt_every == 0 or step == pc.steps:
-            run.save(step, {"model": policy, "ema": ema}, {"adamw": opt}, **ckpt_args)
-            saved = step
+        ckpts.step_done(step)
     bar.close()
-    if saved != step or run.last_checkpoint() is None:
-        run.save(step, {"model": policy, "ema": ema}, {"adamw": opt}, **ckpt_args)
+    ckpts.final(step)
     finish(run, dist)
     return run.root

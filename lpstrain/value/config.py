@@ -39,11 +39,15 @@ class ValueConfig:
     lr: float = 3e-4
     """Adam learning rate."""
     log_every: int = 50
+    """Steps between metrics.jsonl rows."""
     ckpt_every: int = 1000
+    """Steps between checkpoints (a last one is always written)."""
+    keep_checkpoints: int = 0
+    """Newest checkpoints kept on disk (older ones are deleted after a new one is whole); 0: all."""
 
     def __post_init__(self) -> None:
         positive(self, "horizon", "units", "steps", "batch_size", "lr", "log_every", "ckpt_every")
-        non_negative(self, "layers", "penalty_scale")
+        non_negative(self, "layers", "penalty_scale", "keep_checkpoints")
         fraction(self, "gamma", "lam")
         fraction(self, "target_tau", zero=False)
 

@@ -18,7 +18,6 @@ states are computed under ``torch.no_grad`` by the caller and only the value net
 from __future__ import annotations
 
 import copy
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -135,16 +134,8 @@ def value_meta(rv: RobustValue, units: int, layers: int, **extra: Any) -> dict[s
             "layers": layers, "gamma": rv.gamma, "lam": rv.lam, "tau": rv.tau, "penalty_scale": rv.penalty_scale, **extra}
 
 
-def load_value(path: str | Path, device: str | torch.device = "cpu") -> tuple[RobustValue, dict[str, Any]]:
-    """A trained robust value from a run directory or checkpoint directory (eval mode)."""
-    from lpsdata.errors import LpsError
-    from lpstrain.runs import find_checkpoint, load_weights, read_checkpoint_json
-
-    ckpt = find_checkpoint(path)
-    meta = read_checkpoint_json(ckpt, "meta.json")
-    if meta.get("kind") != "value":
-        raise LpsError(f"{ckpt}: not a value checkpoint (kind={meta.get('kind')!r})")
-    rv = RobustValue(meta["feature_dim"], meta["units"], meta["layers"], meta["mode"], meta["gamma"], meta["lam"], meta["tau"],
-                     meta.get("penalty_scale", 1.0))
-    load_weights(ckpt / "model.safetensors", {"value": rv.value, "target": rv.target})
-    return rv.to(device).eval(), {"meta": meta, "checkpoint": ckpt}
+def value_from_meta(meta: dict[str, Any]) -> RobustValue:
+    """An untrained robust value with the sizes and constants a checkpoint's ``meta.json``
+    records; :func:`lpstrain.training.load_checkpoint` loads its weights."""
+    return RobustValue(meta["feature_dim"], meta["units"], meta["layers"], meta["mode"], meta["gamma"], meta["lam"],
+                       meta["tau"], meta.get("penalty_scale", 1.0))

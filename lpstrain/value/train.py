@@ -16,24 +16,13 @@ import torch.nn.functional as F
 from lpsdata.errors import LpsError
 from lpsdata.loader import WindowDataset
 from lpstrain.data import target_entry
-from lpstrain.distributed import Shard, barrier, data_parallel, finish, init_distributed, local_device, mean_over_ranks, step_loader
+from lpstrain.distributed import Shard, barrier, data_parallel, finish, init_distributed, local_device, mean_over_ranks
 from lpstrain.metrics import StepTimer, announce, header, progress
 from lpstrain.runs import Run, resolve_device, seed_everything
+from lpstrain.training import Checkpoints, Stream, load_checkpoint, require_done, step_loader, step_seed, value_run_name
 from lpstrain.value.model import RobustValue, value_meta
 
 CONTEXT = 4  # frames the world model filters before s_t
-
-
-def value_run_name(mode: str) -> str:
-    """Run directory name of a value mode: ``value`` for lps, ``value-<mode>`` for ablations."""
-    return "value" if mode == "lps" else f"value-{mode}"
-
-
-def require_done(cfg, stage: str) -> Path:
-    d = cfg.run_dir(stage)
-    if not (d / "done").is_file():
-        raise LpsError(f"{d}: stage {stage!r} has not finished (run `lps train stage={stage}` first)")
-    return d
 
 
 def policy_obs(batch: dict[str, torch.Tensor], policy, t: int) -> dict[str, torch.Tensor]:
@@ -77,9 +66,6 @@ def run_value(cfg) -> Path:
     """``lps train stage=value``: Algorithm 1 for ``value.steps`` steps (resumed from the run's
     last checkpoint). Under torchrun each rank imagines its block of every batch (plans drawn as
     for the whole batch) and the value's gradients are averaged."""
-    from lpstrain.policy.model import load_policy
-    from lpstrain.world_model.model import load_world_model
-
     vc = cfg.value
     device = resolve_device(cfg.device)
     dist = init_distributed(device)
@@ -90,9 +76,9 @@ def run_value(cfg) -> Path:
         announce(f"value ({vc.mode}): {run.root} is done; reusing it", dist.is_main)
         return run.root
     seed_everything(cfg.seed)
-    wm, info = load_world_model(require_done(cfg, "finetune"), device)
-    policy = load_policy(require_done(cfg, "policy"), device)
-    normalizer = info["normalizer"]
+    loaded_wm = load_checkpoint(require_done(cfg, "finetune"), "world_model", device)
+    loaded_policy = load_checkpoint(require_done(cfg, "policy"), "policy", device)
+    wm, policy, normalizer = loaded_wm.model, loaded_policy.model, loaded_wm.normalizer
     if normalizer is None:
         raise LpsError("the finetuned world model has no action normalizer")
     if policy.pred_horizon < vc.horizon:
@@ -110,8 +96,11 @@ def run_value(cfg) -> Path:
     opt = torch.optim.Adam(rv.value.parameters(), lr=vc.lr, fused=True)
     run.start(cfg.to_dict())
     start_step, _ = run.restore({"value": rv.value, "target": rv.target}, {"value": opt})
-    meta = value_meta(rv, vc.units, vc.layers, world_model=str(info["checkpoint"]), policy=str(policy.checkpoint), horizon=vc.horizon,
-                      context=CONTEXT)
+    meta = value_meta(rv, vc.units, vc.layers, world_model=str(loaded_wm.checkpoint), policy=str(loaded_policy.checkpoint),
+                      horizon=vc.horizon, context=CONTEXT)
+    ckpts = Checkpoints(run, {"value": rv.value, "target": rv.target}, {"value": opt}, start=start_step, total=vc.steps,
+                        every=vc.ckpt_every, keep_last=vc.keep_checkpoints, config=cfg.to_dict(),
+                        stats={"action_normalizer": normalizer.to_json()}, meta=meta)
     gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
     loader = step_loader(dataset, vc.batch_size, vc.steps, start_step, cfg.seed, dist, "value.batch_size", cfg.data.num_workers)
     loss_fn = data_parallel(rv, device, dist, "loss")
@@ -119,8 +108,9 @@ def run_value(cfg) -> Path:
                     start_step, vc.steps, vc.batch_size, extra=f"horizon {vc.horizon}"), dist.is_main)
     bar = progress(f"value ({vc.mode})", vc.steps, start_step, dist.is_main)
     timer = StepTimer()
+    done = start_step
     for step, batch in enumerate(loader, start=start_step):
-        gen.manual_seed(cfg.seed * 100_003 + step)  # the plan of step k depends only on k
+        gen.manual_seed(step_seed(cfg.seed, step, Stream.VALUE))  # the plan of step k depends only on k
         feat, feat_p, rewards = imagine_branches(wm, policy, normalizer, batch, vc.horizon, generator=gen, shard=dist.shard)
         loss, metrics = loss_fn(feat, feat_p, rewards)
         opt.zero_grad(set_to_none=True)
@@ -134,13 +124,9 @@ def run_value(cfg) -> Path:
             run.log(done, {**row, **timer.rates()})
             bar.set_postfix(loss=f"{row['train/loss']:.4f}")
         bar.update(1)
-        if done % vc.ckpt_every == 0 or done == vc.steps:
-            run.save(done, {"value": rv.value, "target": rv.target}, {"value": opt}, config=cfg.to_dict(),
-                     stats={"action_normalizer": normalizer.to_json()}, meta=meta)
+        ckpts.step_done(done)
     bar.close()
-    if run.last_checkpoint() is None:  # steps already reached before this call
-        run.save(vc.steps, {"value": rv.value, "target": rv.target}, {"value": opt}, config=cfg.to_dict(),
-                 stats={"action_normalizer": normalizer.to_json()}, meta=meta)
+    ckpts.final(done)
     finish(run, dist)
     return run.root
 

@@ -3,7 +3,7 @@ optical-flow encoder that plays the action during pretraining.
 
 This is the API the other stages (value training, steering, evaluation) call::
 
-    wm, info = load_world_model("runs/lift_sim/finetune", device)
+    wm = load_checkpoint("runs/lift_sim/finetune", "world_model", device).model   # lpstrain.training
     post = wm.observe(images, actions, is_first)       # (B, T, ...) posterior states
     start = {k: v[:, -1] for k, v in post.items()}     # the state after the last frame
     plans = wm.imagine(start, action_plans)            # (B, H, ...) states after each action
@@ -23,7 +23,6 @@ Conventions
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -242,38 +241,20 @@ class WorldModel(nn.Module):
         return loss, metrics
 
 
-# ---------------------------------------------------------------------------- loading
-def load_world_model(path: str | Path, device: str | torch.device = "cpu") -> tuple[WorldModel, dict[str, Any]]:
-    """A trained world model from a run directory or a checkpoint directory.
-
-    Returns ``(wm, info)`` with ``wm`` in eval mode on ``device`` and ``info`` =
-    ``{"normalizer": lpsdata.stats.Normalizer | None, "camera": str, "config": dict (the run's
-    resolved config), "meta": dict, "checkpoint": Path}``. The normalizer maps the target
-    robot's actions to the normalized actions ``wm`` expects (None for a flow-only pretrained
-    model)."""
-    from lpsdata.errors import LpsError
-    from lpsdata.stats import Normalizer
+# ---------------------------------------------------------------------------- checkpoints
+def config_from_meta(meta: dict[str, Any], where: str) -> WorldModelConfig:
+    """The architecture a world-model checkpoint's ``meta.json`` (the file ``where``) records."""
     from lpstrain.config import from_dict
-    from lpstrain.runs import find_checkpoint, load_weights, read_checkpoint_json
 
-    ckpt = find_checkpoint(path)
-    meta = read_checkpoint_json(ckpt, "meta.json")
-    if meta.get("kind") != "world_model":
-        raise LpsError(f"{ckpt}: not a world-model checkpoint (kind={meta.get('kind')!r})")
-    wm_cfg = from_dict(WorldModelConfig, meta["world_model"], str(ckpt / "meta.json"), "world_model.")
-    wm = WorldModel(wm_cfg, int(meta["action_dim"]), meta["camera"], use_flow=bool(meta.get("flow_encoder")))
-    load_weights(ckpt / "model.safetensors", wm.named_modules_for_checkpoint())
-    wm.to(device).eval()
-    stats = read_checkpoint_json(ckpt, "stats.json")
-    normalizer = Normalizer.from_json(stats["action_normalizer"]) if stats.get("action_normalizer") else None
-    info = {
-        "normalizer": normalizer,
-        "camera": meta["camera"],
-        "config": read_checkpoint_json(ckpt, "config.json"),
-        "meta": meta,
-        "checkpoint": ckpt,
-    }
-    return wm, info
+    return from_dict(WorldModelConfig, meta["world_model"], where, "world_model.")
+
+
+def world_model_from_meta(meta: dict[str, Any], where: str) -> WorldModel:
+    """An untrained world model with the architecture, action size, camera and flow encoder a
+    checkpoint's ``meta.json`` (the file ``where``) describes; :func:`lpstrain.training.load_checkpoint`
+    loads its weights."""
+    return WorldModel(config_from_meta(meta, where), int(meta["action_dim"]), meta["camera"],
+                      use_flow=bool(meta.get("flow_encoder")))
 
 
 def world_model_meta(wm: WorldModel, stage: str, **extra: Any) -> dict[str, Any]:

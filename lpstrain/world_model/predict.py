@@ -26,6 +26,8 @@ import torch.nn.functional as F
 from lpsdata import viz
 from lpsdata.errors import LpsError
 from lpsdata.schema import image_key
+from lpsdata.stats import Normalizer
+from lpstrain.training import load_checkpoint
 from lpstrain.world_model.model import WorldModel, to_float_images
 
 
@@ -60,16 +62,17 @@ def open_loop(wm: WorldModel, images: torch.Tensor, actions: torch.Tensor, conte
     }
 
 
-def _episode_inputs(wm: WorldModel, info: dict[str, Any], ds, episode: int, offset: int, length: int, device) -> tuple[torch.Tensor, torch.Tensor]:
+def _episode_inputs(wm: WorldModel, normalizer: Normalizer | None, checkpoint, ds, episode: int, offset: int, length: int,
+                    device) -> tuple[torch.Tensor, torch.Tensor]:
     start, _ = ds.episode_bounds(episode)
     start += offset
     cam = wm.camera
     images = torch.from_numpy(ds.read(image_key(cam), start, start + length))[None].to(device)
-    if info.get("normalizer") is not None:
+    if normalizer is not None:
         a = torch.from_numpy(ds.read("action", start, start + length)).float()[None].to(device)
-        return images, info["normalizer"].normalize(a).clamp(-1, 1)
+        return images, normalizer.normalize(a).clamp(-1, 1)
     if wm.flow_encoder is None:
-        raise LpsError(f"{info['checkpoint']}: the model has neither an action normalizer nor a flow encoder")
+        raise LpsError(f"{checkpoint}: the model has neither an action normalizer nor a flow encoder")
     from lpsdata.flow import read_flow
 
     flow = torch.from_numpy(read_flow(ds, cam, start, start + length))[None].to(device)
@@ -77,10 +80,12 @@ def _episode_inputs(wm: WorldModel, info: dict[str, Any], ds, episode: int, offs
 
 
 def predict_report(
-    wm: WorldModel, info: dict[str, Any], ds, episodes: list[int], out_dir: str | Path,
-    context: int = 5, horizon: int = 16, max_rows: int = 4, stride: int | None = None,
+    wm: WorldModel, normalizer: Normalizer | None, ds, episodes: list[int], out_dir: str | Path,
+    context: int = 5, horizon: int = 16, max_rows: int = 4, stride: int | None = None, checkpoint: str | Path | None = None,
 ) -> dict[str, Any]:
-    """Open-loop report over ``episodes`` of dataset ``ds`` (see the module docstring).
+    """Open-loop report over ``episodes`` of dataset ``ds`` (see the module docstring): the
+    robot's actions go in through ``normalizer`` (None: a flow-pretrained model's flow does);
+    ``checkpoint`` names the model in the report.
 
     Each episode gives windows of ``context + horizon`` frames starting every ``stride`` frames
     (default: ``horizon``), so the report covers the whole episode, not only its start.
@@ -99,7 +104,7 @@ def predict_report(
     windows = []
     for e in usable:
         for off in range(0, int(lengths[e]) - length + 1, stride):
-            images, actions = _episode_inputs(wm, info, ds, e, off, length, device)
+            images, actions = _episode_inputs(wm, normalizer, checkpoint, ds, e, off, length, device)
             results.append(open_loop(wm, images, actions, context))
             windows.append([e, off])
     mse = torch.cat([r["mse"] for r in results]).mean(0)
@@ -118,7 +123,7 @@ def predict_report(
         blocks.append(viz.open_loop_figure(u8(r["context"][0]), u8(r["real"][0]), u8(r["pred"][0]), title))
     viz.write_image(viz.vstack(blocks, gap=10), out / "open_loop.png")
     report = {
-        "checkpoint": str(info.get("checkpoint")),
+        "checkpoint": str(checkpoint),
         "dataset": ds.name,
         "episodes": usable,
         "windows": windows,
@@ -141,16 +146,15 @@ def predict_from_run(path: str | Path, out_dir: str | Path | None = None, contex
     episodes of its run's config (or of ``cfg``)."""
     from lpstrain.config import from_dict, ExperimentConfig
     from lpstrain.data import target_split
-    from lpstrain.runs import resolve_device
-    from lpstrain.world_model.model import load_world_model
 
-    wm, info = load_world_model(path, resolve_device(device))
+    loaded = load_checkpoint(path, "world_model", device)
     if cfg is None:
-        cfg = from_dict(ExperimentConfig, info["config"], str(info["checkpoint"] / "config.json"))
+        cfg = from_dict(ExperimentConfig, loaded.config, str(loaded.checkpoint / "config.json"))
     ds, _, held = target_split(cfg)
     if not held:
         raise LpsError("data.heldout_episodes is 0: no held-out episodes to predict (set data.heldout_episodes)")
     if episodes is not None:
         held = held[:episodes]
-    out = Path(out_dir) if out_dir is not None else Path(info["checkpoint"]).parent.parent / "predict"
-    return predict_report(wm, info, ds, held, out, context, horizon, stride=stride)
+    out = Path(out_dir) if out_dir is not None else loaded.checkpoint.parent.parent / "predict"
+    return predict_report(loaded.model, loaded.normalizer, ds, held, out, context, horizon, stride=stride,
+                          checkpoint=loaded.checkpoint)

@@ -17,7 +17,6 @@ Checkpoints (``runs/<exp>/<stage>/checkpoints/<step>/``) hold the modules ``enco
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 from collections.abc import Callable
 from pathlib import Path
@@ -32,11 +31,12 @@ from lpsdata.schema import flow_key, image_key
 from lpsdata.stats import Normalizer, get_stats
 from lpsdata.store import Store
 from lpstrain.data import pretrain_entries, target_entry, target_split
-from lpstrain.distributed import DistInfo, barrier, data_parallel, finish, init_distributed, local_device, mean_over_ranks, step_loader
+from lpstrain.distributed import barrier, data_parallel, finish, init_distributed, local_device, mean_over_ranks
 from lpstrain.metrics import StepTimer, announce, header, progress
-from lpstrain.runs import Run, find_checkpoint, load_weights, read_checkpoint_json, resolve_device, seed_everything
-from lpstrain.world_model.config import TrainLoopConfig, WorldModelConfig
-from lpstrain.world_model.model import CORE_MODULES, WorldModel, resize_flow, resize_images, world_model_meta
+from lpstrain.runs import Run, find_checkpoint, load_weights, resolve_device, seed_everything
+from lpstrain.training import Checkpoints, Stream, autocast, checkpoint_meta, step_loader, step_seed
+from lpstrain.world_model.config import TrainLoopConfig
+from lpstrain.world_model.model import CORE_MODULES, WorldModel, config_from_meta, resize_flow, resize_images, world_model_meta
 
 Batch = dict[str, torch.Tensor]
 
@@ -186,13 +186,9 @@ def run_finetune(cfg) -> Path:
             ckpt = find_checkpoint(src)
         except LpsError as e:
             raise LpsError(f"{e}; run `lps train stage=pretrain` first or set finetune.from_pretrained=false") from None
-        meta = read_checkpoint_json(ckpt, "meta.json")
-        if meta.get("kind") != "world_model":
-            raise LpsError(f"{ckpt}: not a world-model checkpoint")
-        from lpstrain.config import from_dict
-
+        meta = checkpoint_meta(ckpt, "world_model")
         # the pretrained architecture is the one finetuned, whatever the manifest's sizes say
-        wm_cfg = from_dict(WorldModelConfig, meta["world_model"], str(ckpt / "meta.json"), "world_model.")
+        wm_cfg = config_from_meta(meta, str(ckpt / "meta.json"))
         if int(meta["action_dim"]) != data.action_dim:
             raise LpsError(
                 f"{ckpt}: the pretrained world model has {meta['action_dim']}-dim actions, dataset "
@@ -229,14 +225,10 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
         load_weights(init / "model.safetensors", {k: modules[k] for k in CORE_MODULES})
     meta = world_model_meta(model, stage, **data.meta)
     net = data_parallel(model, device, dist)
-    loader = make_loader(data.dataset, model.image_size, tc.batch_size, tc.steps, start_step, cfg.seed,
-                         dist, cfg.data.num_workers, f"{stage}.batch_size")
-    use_amp = tc.amp and amp_supported(device)
-
-    def checkpoint(step: int) -> None:
-        path = run.save(step, modules, {"world_model": opt}, config=cfg.to_dict(), stats=data.stats, meta=meta)
-        if path is not None and tc.keep_checkpoints > 0:
-            prune_checkpoints(run.ckpt_dir, tc.keep_checkpoints, keep=path)
+    loader = step_loader(data.dataset, tc.batch_size, tc.steps, start_step, cfg.seed, dist, f"{stage}.batch_size",
+                         cfg.data.num_workers, collate_fn=window_collate(data.dataset, model.image_size))
+    ckpts = Checkpoints(run, modules, {"world_model": opt}, start=start_step, total=tc.steps, every=tc.ckpt_every,
+                        keep_last=tc.keep_checkpoints, config=cfg.to_dict(), stats=data.stats, meta=meta)
 
     n_params = sum(p.numel() for p in model.parameters())
     announce(header(stage, n_params, device, dist.world_size, data.dataset.entries, start_step, tc.steps, tc.batch_size,
@@ -249,8 +241,8 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
         for raw in loader:
             batch = data.prepare(raw, device)
             # latent sampling noise depends only on (seed, rank, step): exact resume
-            torch.manual_seed(_step_seed(cfg.seed, dist.rank, step))
-            with autocast(device, use_amp):
+            torch.manual_seed(step_seed(cfg.seed, step, Stream.WORLD_MODEL, rank=dist.rank))
+            with autocast(device, tc.amp, cpu=True):
                 loss, metrics = net(batch)
             if not torch.isfinite(loss):  # before the update: the last checkpoint stays usable
                 raise LpsError(f"{stage}: the loss became {float(loss)} at step {step + 1}; lower {stage}.lr")
@@ -266,10 +258,8 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
                 run.log(step, {**row, **timer.rates()})
                 bar.set_postfix({k: f"{row[f'train/{k}']:.3g}" for k in ("loss", "image", "reward", "dyn")})
             bar.update(1)
-            if step % tc.ckpt_every == 0 and step < tc.steps:
-                checkpoint(step)
-        if start_step < tc.steps or run.last_checkpoint() is None:
-            checkpoint(step)
+            ckpts.step_done(step)
+        ckpts.final(step)
     finally:
         bar.close()
     finish(run, dist)
@@ -293,46 +283,14 @@ class ResizeCollate:
         return collate(items)
 
 
-def make_loader(dataset: WindowDataset, size: int, batch_size: int, steps: int, start_step: int, seed: int,
-                dist: DistInfo, num_workers: int, key: str) -> torch.utils.data.DataLoader:
-    """This rank's part of the batches of steps ``start_step .. steps-1``; the batch of step k
-    depends only on (seed, k). Mixtures of several image sizes are resized while collating."""
+def window_collate(dataset: WindowDataset, size: int) -> Callable[[list[dict[str, Any]]], dict[str, Any]]:
+    """How a batch of ``dataset``'s windows is stacked: mixtures of several image sizes are
+    resized to the world model's ``size`` while collating."""
     sizes = {tuple(spec.image_size) for spec in dataset.specs}
-    fn = ResizeCollate(size) if len(sizes) > 1 else collate
-    return step_loader(dataset, batch_size, steps, start_step, seed, dist, key, num_workers, collate_fn=fn)
-
-
-def prune_checkpoints(ckpt_dir: Path, keep_last: int, keep: Path) -> None:
-    """Delete all but the newest ``keep_last`` step directories (never ``keep``)."""
-    import shutil
-
-    steps = sorted(p for p in ckpt_dir.iterdir() if p.is_dir() and not p.is_symlink() and p.name.isdigit())
-    for p in steps[:-keep_last]:
-        if p.resolve() != keep.resolve():
-            shutil.rmtree(p, ignore_errors=True)
-
-
-def amp_supported(device: torch.device) -> bool:
-    """bfloat16 autocast pays off on CUDA and on CPUs with native bf16 matmul/conv kernels."""
-    if device.type == "cuda":
-        return True
-    try:
-        return device.type == "cpu" and bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    except (AttributeError, RuntimeError):
-        return False
-
-
-def autocast(device: torch.device, enabled: bool):
-    """bfloat16 autocast when ``enabled`` (see :func:`amp_supported`), else a no-op context."""
-    if enabled:
-        return torch.autocast(device.type, dtype=torch.bfloat16)
-    return contextlib.nullcontext()
+    return ResizeCollate(size) if len(sizes) > 1 else collate
 
 
 def _adam(model: torch.nn.Module, tc: TrainLoopConfig, device: torch.device) -> torch.optim.Optimizer:
     # the fused kernel updates each tensor in one pass (a large share of a CPU step otherwise)
     return torch.optim.Adam(model.parameters(), lr=tc.lr, eps=tc.eps, fused=True)
 
-
-def _step_seed(seed: int, rank: int, step: int) -> int:
-    return int(np.random.SeedSequence([seed, rank, step]).generate_state(1)[0])

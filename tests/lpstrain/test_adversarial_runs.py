@@ -25,9 +25,9 @@ from lpsdata.errors import LpsError
 from lpsdata.stats import compute_stats
 from lpsdata.store import Store
 from lpstrain.config import config_differences, load_config
-from lpstrain.policy.model import load_policy
 from lpstrain.policy.train import run_policy
 from lpstrain.runs import Run, read_weights, replace_changed_runs
+from lpstrain.training import load_checkpoint
 from tests.factories import make_spec, make_store
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -404,7 +404,7 @@ def test_damaged_weights_are_one_line_errors_naming_the_file(store, tmp_path, tr
         w[key] = torch.zeros(w[key].shape[0] + 1, w[key].shape[1])
         save_file(w, str(f))
     with pytest.raises(LpsError) as e:
-        load_policy(d)
+        load_checkpoint(d, "policy")
     assert str(f.resolve()) in str(e.value) and message in str(e.value) and "\n" not in str(e.value)
     # the rollout command stops at the load, before any simulator: one line, exit 1
     line = one_line_error(invoke("policy", "rollout", str(d), "--episodes", "1", "--device", "cpu"))
@@ -413,7 +413,7 @@ def test_damaged_weights_are_one_line_errors_naming_the_file(store, tmp_path, tr
 
 def test_nan_weights_never_evaluate(store, tmp_path, trained):
     """The issue's "BC 0.0 +- 0.0, exit 0": a policy with NaN weights is refused where any
-    evaluation loads it (evaluate -> run_job -> load_policy; job_key reads the same file)."""
+    evaluation loads it (evaluate -> run_job -> load_checkpoint; job_key reads the same file)."""
     from lpstrain.evaluate import run_job
 
     d = copy_run(trained, tmp_path / "runs", "base")
@@ -463,7 +463,7 @@ def test_damaged_checkpoint_json_is_an_error_naming_it(store, tmp_path, trained)
     meta = d / "checkpoints" / "00000004" / "meta.json"
     meta.write_text(meta.read_text()[:15])
     with pytest.raises(LpsError, match=r"meta\.json: damaged JSON file"):
-        load_policy(d)
+        load_checkpoint(d, "policy")
 
 
 def test_checkpoint_files_have_the_permissions_of_the_other_files(trained):

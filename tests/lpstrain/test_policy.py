@@ -16,8 +16,9 @@ from lpstrain.config import load_config
 from lpstrain.data import target_entry
 from lpstrain.policy.diffusion import NoiseSchedule, ddim_sample, squared_cosine_betas
 from lpstrain.policy.unet import ConditionalUnet1D
-from lpstrain.policy.model import DiffusionPolicy, load_policy
+from lpstrain.policy.model import DiffusionPolicy
 from lpstrain.policy.train import PolicyWindows, build_policy, run_policy
+from lpstrain.training import load_checkpoint
 from lpsdata.loader import collate
 from tests.factories import make_episode, make_spec, make_store
 
@@ -201,7 +202,7 @@ def test_train_stage_checkpoints_and_resume_reproduces_next_step_loss(store, tmp
     for r1, r2 in zip(rows, rows2):
         assert r1["train/loss"] == pytest.approx(r2["train/loss"], rel=1e-5), (r1, r2)
 
-    policy = load_policy(straight)
+    policy = load_checkpoint(straight, "policy").model
     assert isinstance(policy, DiffusionPolicy) and not policy.training
     assert (policy.cameras, policy.obs_horizon, policy.pred_horizon, policy.action_dim, policy.uses_proprio) == (
         list(CAMS), 2, 16, 3, True)

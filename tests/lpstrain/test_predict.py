@@ -23,8 +23,8 @@ def test_open_loop_picture_has_truth_imagined_and_error_rows_per_window(tmp_path
         st = compute_stats(s["t"])
         torch.manual_seed(0)
         wm = WorldModel(WorldModelConfig(**PRESETS["tiny"]["world_model"]), 7)
-        info = {"normalizer": Normalizer(st["action"], "minmax"), "checkpoint": "ckpt"}
-        rep = predict_report(wm, info, s["t"], [0, 1], tmp_path / "pred", context=5, horizon=16, max_rows=2)
+        rep = predict_report(wm, Normalizer(st["action"], "minmax"), s["t"], [0, 1], tmp_path / "pred", context=5, horizon=16,
+                             max_rows=2, checkpoint="ckpt")
     img = cv2.imread(str(tmp_path / "pred" / "open_loop.png"))
     tile = 64  # the model's 32 px frames enlarged 2x
     assert img.shape[1] > (5 + 16) * tile  # context + imagined columns and the row labels

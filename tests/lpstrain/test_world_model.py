@@ -13,7 +13,8 @@ from safetensors.torch import load_file
 from lpsdata.errors import LpsError
 from lpstrain.config import load_config
 from lpstrain.world_model.config import PRESETS, WorldModelConfig
-from lpstrain.world_model.model import WorldModel, load_world_model
+from lpstrain.training import load_checkpoint
+from lpstrain.world_model.model import WorldModel
 from lpstrain.world_model.train import run_finetune, run_pretrain
 from tests.lpstrain.wm_fixtures import make_wm_store, write_manifest
 
@@ -137,10 +138,11 @@ def test_pretrain_finetune_transfer(store, tmp_path):
     assert set(ft_w) == {k for k in pre_w if not k.startswith("flow_encoder.")}
     for k in ft_w:
         torch.testing.assert_close(ft_w[k], pre_w[k], rtol=0, atol=ft_cfg.finetune.lr * 1.001)
-    wm, info = load_world_model(ft)
+    loaded = load_checkpoint(ft, "world_model")
+    wm = loaded.model
     assert wm.flow_encoder is None and wm.action_dim == 7
-    assert info["meta"]["action_source"] == "robot" and info["normalizer"] is not None
-    assert info["camera"] == "agentview" and info["meta"]["pretrained"].startswith(str(pre))
+    assert loaded.meta["action_source"] == "robot" and loaded.normalizer is not None
+    assert wm.camera == "agentview" and loaded.meta["pretrained"].startswith(str(pre))
 
     # a real finetune run trains from the pretrained weights on robot actions
     ft2 = run_finetune(load_config(manifest, ["finetune.steps=3", "name=xfer2", f"finetune.pretrained_run={pre}"]))
