@@ -217,9 +217,9 @@ def test_train_stage_checkpoints_and_resume_reproduces_next_step_loss(store, tmp
 
 
 def test_policy_keeps_only_its_newest_checkpoints(store, tmp_path):
-    run = run_policy(tiny_cfg(store, tmp_path, "policy.steps=6", "policy.keep_checkpoints=1"))
-    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["00000006", "last"]
-    assert load_checkpoint(run, "policy").checkpoint.name == "00000006"
+    run = run_policy(tiny_cfg(store, tmp_path, "policy.keep_checkpoints=1"))  # 4 steps, one checkpoint every 2
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["00000004", "last"]
+    assert load_checkpoint(run, "policy").checkpoint.name == "00000004"
 
 
 def test_bad_inputs_are_errors_that_name_the_problem(store, tmp_path):
