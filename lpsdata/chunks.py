@@ -31,6 +31,7 @@ import numpy as np
 from numcodecs import Blosc, Zstd
 
 from lpsdata.errors import LpsError
+from lpsdata.schema import array_dir
 
 
 class ChunkCache:
@@ -241,6 +242,14 @@ class FrameWriter:
         parts = [(lo, rows[lo - start : hi - start]) for lo, hi in ((start, first * n), (end * n, stop)) if hi > lo]
         return PreparedRows(start, whole, parts)
 
+    def remove_chunk(self, i: int) -> None:
+        """Delete chunk file ``i`` (``lps doctor --repair`` drops a bad flow chunk this way; its
+        rows read as missing until they are written again)."""
+        self._layout.chunk_path(self.dir, i).unlink(missing_ok=True)
+        if self._last is not None and self._last[0] == i:
+            self._last = None
+        CACHE.drop((self._key, i))
+
     def write(self, prepared: PreparedRows, fresh: bool = False) -> None:
         """Write what :meth:`prepare` made (in this process or another).
 
@@ -274,6 +283,19 @@ class FrameWriter:
                 chunk = self._current(i)
                 chunk[lo - i * n : hi - i * n] = rows[lo - start : hi - start]
             self._put(i, chunk)
+
+
+def frame_reader(store_path: str | Path, dataset: str, key: str, group: str = "data", cache: ChunkCache | None = None) -> FrameReader:
+    """The reader of one array of a store (needs no :class:`~lpsdata.store.Store`: loader and flow
+    workers read committed rows this way)."""
+    return FrameReader(array_dir(store_path, dataset, key, group), cache)
+
+
+def frame_writer(store_path: str | Path, dataset: str, key: str, group: str = "data") -> FrameWriter:
+    """The writer of one array of a store, without the dataset's lock: only for rows that no
+    committed episode uses (a flow worker's chunks wholly inside the episode it computed).
+    Every other write goes through :meth:`lpsdata.store.Dataset.frame_writer`, which holds the lock."""
+    return FrameWriter(array_dir(store_path, dataset, key, group))
 
 
 @dataclass

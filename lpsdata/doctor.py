@@ -37,10 +37,10 @@ from typing import Any
 
 import numpy as np
 
-from lpsdata.chunks import FrameWriter, _Layout
+from lpsdata.chunks import _Layout
 from lpsdata.errors import LpsError
-from lpsdata.flow import flow_done
-from lpsdata.schema import FLOW_PREFIX, array_dir
+from lpsdata.flow import flow_compute_command, flow_done, flow_done_key
+from lpsdata.schema import FLOW_PREFIX, array_dir, flow_key
 from lpsdata.store import META_CHUNK, Dataset, Store, ends_problem
 
 REQUIRED_META = ("episode_ends", "source_id")
@@ -148,11 +148,10 @@ def _check_dataset(ds: Dataset, report: DoctorReport, repair: bool) -> None:
         report.findings.append(f)
         if not repair:
             return
-        f.repaired = _rebuild_ends(ds, raw)
+        f.repaired = ds.rebuild_episode_ends()
         if not f.repaired:
             f.problem += "; the is_first/is_last flags do not give the episodes back: restore the store from a copy"
             return
-        ds._ends = None
     ends = ds.episode_ends
     n, e = ds.num_frames, ds.num_episodes
     starts = np.concatenate([[0], ends[:-1]]).astype(np.int64)
@@ -214,7 +213,7 @@ def _check_frame_array(ds: Dataset, key: str, rows: list[tuple[int, int]], start
             report.findings.append(Finding(ds.name, f"data/{key}", f"does not read ({type(err).__name__}: {err})"))
         return _digest(h)
     n = lay.chunk[0]
-    bad: list[Finding] = []
+    bad: list[tuple[int, Finding]] = []  # (chunk index, finding)
     cache: tuple[int, np.ndarray | None] | None = None
     for lo, hi in rows:
         for i in range(lo // n, (hi - 1) // n + 1 if hi > lo else lo // n):
@@ -230,7 +229,7 @@ def _check_frame_array(ds: Dataset, key: str, rows: list[tuple[int, int]], start
                     problem = "corrupt chunk (does not decode)"
                 if chunk is None:
                     a, b = i * n, min((i + 1) * n, lay.shape[0])
-                    bad.append(Finding(ds.name, f"data/{key}", problem, str(p), _episodes_of(a, b, ends)))
+                    bad.append((i, Finding(ds.name, f"data/{key}", problem, str(p), _episodes_of(a, b, ends))))
                 cache = (i, chunk)
             chunk = cache[1]
             if chunk is not None:
@@ -238,36 +237,16 @@ def _check_frame_array(ds: Dataset, key: str, rows: list[tuple[int, int]], start
                 h.update(np.ascontiguousarray(chunk[a - i * n : b - i * n]).tobytes())
     if bad and repair and key.startswith(FLOW_PREFIX):
         _forget_flow(ds, key[len(FLOW_PREFIX):], bad)
-    report.findings += bad
+    report.findings += [f for _, f in bad]
     return _digest(h)
 
 
-def _forget_flow(ds: Dataset, cam: str, bad: list[Finding]) -> None:
+def _forget_flow(ds: Dataset, cam: str, bad: list[tuple[int, Finding]]) -> None:
     """Delete bad flow chunks and mark their episodes' flow as not computed."""
-    flags = FrameWriter(array_dir(ds.store.path, ds.name, f"flow_done_{cam}", group="meta"))
-    for f in bad:
-        Path(f.chunk).unlink(missing_ok=True)
+    rows = ds.frame_writer(flow_key(cam))
+    flags = ds.frame_writer(flow_done_key(cam), group="meta")
+    for i, f in bad:
+        rows.remove_chunk(i)
         for ep in f.episodes:
             flags[ep : ep + 1] = np.zeros(1, bool)
-        f.repaired = f"chunk removed, flow of episode(s) {f.episodes} marked not computed: run `lps flow compute`"
-
-
-def _rebuild_ends(ds: Dataset, raw: np.ndarray) -> str | None:
-    """Rewrite ``meta/episode_ends`` from the flags; returns what changed, or None when the flags
-    do not determine it."""
-    written = int(np.flatnonzero(raw)[-1]) + 1 if raw.any() else 0
-    n = ds._data_length()
-    data = ds.group["data"]
-    is_first = np.asarray(data["is_first"][:n], bool)
-    is_last = np.asarray(data["is_last"][:n], bool)
-    boundary = is_last & np.concatenate([is_first[1:], [True]])
-    cand = np.flatnonzero(boundary).astype(np.int64) + 1
-    if written == 0 or len(cand) < written or not is_first[0]:
-        return None
-    new = cand[:written]
-    sids = ds.group["meta/source_id"][:written]
-    if len(sids) < written or not all(str(s) for s in sids):
-        return None
-    changed = [f"episode_ends[{i}]: {int(raw[i])} -> {int(new[i])}" for i in np.flatnonzero(raw[:written] != new)]
-    ds.group["meta/episode_ends"][:written] = new
-    return "rebuilt from the is_first/is_last flags: " + ", ".join(changed)
+        f.repaired = f"chunk removed, flow of episode(s) {f.episodes} marked not computed: run `{flow_compute_command(ds, cam)}`"

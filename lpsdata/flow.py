@@ -48,25 +48,27 @@ import dataclasses
 import multiprocessing as mp
 import os
 import queue
+import shlex
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import cv2
 import numpy as np
 import yaml
 
+from lpsdata.chunks import ChunkCache, frame_reader, frame_writer
 from lpsdata.errors import LpsError
-from lpsdata.schema import array_dir, flow_key, image_key
+from lpsdata.schema import flow_key, image_key
 
 if TYPE_CHECKING:
     from lpsdata.store import Dataset
 
 # lpsdata.store (zarr + polars) is imported inside the functions that need it: spawned workers
-# import this module and only read images through zarr.
+# import this module and only read and write chunk files (lpsdata.chunks).
 
 FlowFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """A flow method: ``(prev, next) -> (H, W, 2) float32``; frames are ``(H, W, 3)`` RGB or
@@ -388,17 +390,47 @@ def flow_attrs(ds: Dataset, cam: str) -> dict[str, Any]:
     """The recorded settings of ``flow_<cam>`` (method, params, dtype, scale, ...); LpsError if none."""
     entry = (ds.attrs.get("flow") or {}).get(cam)
     if not entry or not ds.has(flow_key(cam)):
-        raise LpsError(f"dataset {ds.name!r} has no flow for camera {cam!r}: run `lps flow compute`")
+        raise LpsError(f"dataset {ds.name!r} has no flow for camera {cam!r}: run `{flow_compute_command(ds, cam)}`")
     return entry
+
+
+def flow_done_key(cam: str) -> str:
+    """Name of the per-episode commit flags of ``flow_<cam>`` (under ``meta/``)."""
+    return f"flow_done_{cam}"
 
 
 def flow_done(ds: Dataset, cam: str) -> np.ndarray:
     """``(E,)`` bool: episodes whose ``flow_<cam>`` rows are committed."""
-    key = f"flow_done_{cam}"
+    key = flow_done_key(cam)
     if key not in ds.group["meta"]:
         return np.zeros(ds.num_episodes, bool)
     done = np.asarray(ds.group["meta"][key][:], bool)[: ds.num_episodes]
     return np.pad(done, (0, ds.num_episodes - len(done)))
+
+
+def flow_compute_command(ds: Dataset, cam: str) -> str:
+    """The command that computes ``flow_<cam>`` of this dataset (what an error about missing flow tells the user to run)."""
+    return f"lps flow compute --store {shlex.quote(str(ds.store.path))} --dataset {shlex.quote(ds.name)} --camera {shlex.quote(cam)}"
+
+
+def require_flow_done(ds: Dataset, cam: str, episodes: Iterable[int] | None = None) -> None:
+    """The one "is flow computed?" check (the flow stage's reads, the loader, the world model):
+    every episode of ``episodes`` (default: all) must have committed ``flow_<cam>`` rows, else
+    :class:`LpsError` names how many are missing, the first of them, and the command to run.
+    (Rows of episodes not computed hold zeros, which would pass silently.)"""
+    n = ds.num_episodes
+    eps = np.arange(n) if episodes is None else np.asarray(list(episodes), np.int64).reshape(-1)
+    outside = eps[(eps < 0) | (eps >= n)]
+    if len(outside):
+        raise LpsError(f"dataset {ds.name!r} has {n} episodes; episode {int(outside[0])} does not exist")
+    has_rows = ds.has(flow_key(cam))
+    missing = eps[~flow_done(ds, cam)[eps]] if has_rows else eps
+    if len(missing) or not has_rows:
+        shown = ", ".join(map(str, missing[:5].tolist())) + (", ..." if len(missing) > 5 else "")
+        raise LpsError(
+            f"dataset {ds.name!r} in {ds.store.path}: flow of camera {cam!r} is not computed for {len(missing)} of "
+            f"{len(eps)} episodes (episode(s) [{shown}]): run `{flow_compute_command(ds, cam)}`"
+        )
 
 
 def read_flow(ds: Dataset, cam: str, start: int = 0, stop: int | None = None, check: bool = True) -> np.ndarray:
@@ -411,14 +443,8 @@ def read_flow(ds: Dataset, cam: str, start: int = 0, stop: int | None = None, ch
     if check and stop > start:
         ends = ds.episode_ends
         first = int(np.searchsorted(ends, start, side="right"))
-        last = int(np.searchsorted(ends, stop - 1, side="right"))
-        done = flow_done(ds, cam)[first : last + 1]
-        if not done.all():
-            missing = [first + i for i in np.flatnonzero(~done)[:5]]
-            raise LpsError(
-                f"dataset {ds.name!r}: flow_{cam} is not computed for episode(s) {missing}"
-                f"{' ...' if (~done).sum() > 5 else ''}: run `lps flow compute`"
-            )
+        last = min(int(np.searchsorted(ends, stop - 1, side="right")), ds.num_episodes - 1)
+        require_flow_done(ds, cam, range(first, last + 1))
     return decode_flow(ds.read(flow_key(cam), start, stop), attrs)
 
 
@@ -451,6 +477,22 @@ class FlowTarget:
     frames_computed: int = 0
 
 
+class FlowTask(NamedTuple):
+    """One episode of one (dataset, camera) to compute: what a worker needs to read its frames
+    and write its flow (plain values: it is sent to spawned processes)."""
+
+    job: int
+    """Position in the run (results come back in this order)."""
+    store: str
+    dataset: str
+    camera: str
+    episode: int
+    start: int
+    """First frame of the episode in the dataset."""
+    stop: int
+    """One past its last frame."""
+
+
 # Per-process state of the workers (built once per process: OpenCV objects are not picklable).
 _WORKER: dict[str, Any] = {}
 
@@ -463,30 +505,24 @@ def _worker_init(method: str, params: dict[str, Any], dtype: str, threads: int |
     _WORKER.update(method=method, params=params, dtype=dtype, readers={}, encoders={})
 
 
-def _read_frames(task: tuple[int, str, str, str, int, int]) -> np.ndarray:
+def _read_frames(task: FlowTask) -> np.ndarray:
     """The frames of one task's episode, read from the chunk files (committed rows only are
     read, so no lock and no Store are needed; nothing is cached: each frame is read once)."""
-    from lpsdata.chunks import ChunkCache, FrameReader
-
-    _, store_path, ds_name, cam, start, stop = task
     readers = _WORKER["readers"]
-    key = (store_path, ds_name, cam)
+    key = (task.store, task.dataset, task.camera)
     if key not in readers:
-        readers[key] = FrameReader(array_dir(store_path, ds_name, image_key(cam)), cache=ChunkCache(0))
-    return readers[key][start:stop]
+        readers[key] = frame_reader(task.store, task.dataset, image_key(task.camera), cache=ChunkCache(0))
+    return readers[key][task.start : task.stop]
 
 
-def _encoder(task: tuple[int, str, str, str, int, int]):
-    from lpsdata.chunks import FrameWriter
-
-    _, store_path, ds_name, cam, _, _ = task
-    key = (store_path, ds_name, flow_key(cam))
+def _encoder(task: FlowTask):
+    key = (task.store, task.dataset, task.camera)
     if key not in _WORKER["encoders"]:
-        _WORKER["encoders"][key] = FrameWriter(array_dir(store_path, ds_name, flow_key(cam)))
+        _WORKER["encoders"][key] = frame_writer(task.store, task.dataset, flow_key(task.camera))
     return _WORKER["encoders"][key]
 
 
-def _worker_episode(task: tuple[int, str, str, str, int, int]):
+def _worker_episode(task: FlowTask):
     """Read one episode's frames, compute and encode its flow, and write the chunks that lie
     wholly inside the episode (no other episode's rows are in them, and the episode is not
     committed yet, so no lock is needed: a kill leaves them to be recomputed). Returns
@@ -494,9 +530,9 @@ def _worker_episode(task: tuple[int, str, str, str, int, int]):
     with the neighbouring episodes before it commits this one."""
     flow = episode_flow(_read_frames(task), _WORKER["method"], _WORKER["params"])  # a fresh object per episode
     enc = _encoder(task)
-    prepared = enc.prepare(task[4], encode_flow(flow, _WORKER["dtype"]))
+    prepared = enc.prepare(task.start, encode_flow(flow, _WORKER["dtype"]))
     enc.write(dataclasses.replace(prepared, parts=[]), fresh=True)
-    return task[0], dataclasses.replace(prepared, whole={})
+    return task.job, dataclasses.replace(prepared, whole={})
 
 
 def _record(method: str, params: dict[str, Any], dtype: str) -> dict[str, Any]:
@@ -572,7 +608,7 @@ def compute_flow(
                     f"to recompute it with {method}, {dtype}"
                 )
 
-        jobs: list[tuple[Dataset, str, int, int, int]] = []
+        tasks: list[FlowTask] = []
         reports = []
         for ds, cam in targets:
             done = _prepare(ds, cam, record, overwrite)
@@ -580,34 +616,28 @@ def compute_flow(
             reports.append(rep)
             for e in np.flatnonzero(~done):
                 start, stop = ds.episode_bounds(int(e))
-                jobs.append((ds, cam, int(e), start, stop))
+                tasks.append(FlowTask(len(tasks), store_path, ds.name, cam, int(e), start, stop))
             log(f"{ds.name}/{cam}: {rep.episodes_skipped}/{rep.episodes_total} episodes already done")
-        total = sum(stop - start for *_, start, stop in jobs)
-        tasks = [(j, store_path, ds.name, cam, start, stop) for j, (ds, cam, _, start, stop) in enumerate(jobs)]
+        total = sum(t.stop - t.start for t in tasks)
         by_key = {(r.dataset, r.camera): r for r in reports}
 
         from tqdm import tqdm
 
-        from lpsdata.chunks import FrameWriter
-
         handles = {
-            (ds.name, cam): (
-                FrameWriter(array_dir(store_path, ds.name, flow_key(cam))),
-                FrameWriter(array_dir(store_path, ds.name, f"flow_done_{cam}", group="meta")),
-            )
+            (ds.name, cam): (ds.frame_writer(flow_key(cam)), ds.frame_writer(flow_done_key(cam), group="meta"))
             for ds, cam in targets
         }
         bar = tqdm(total=total, unit="frame", desc=f"flow {method}", disable=not progress, smoothing=0.1)
         try:
             for j, prepared in _run(tasks, method, params or {}, dtype, workers):
-                ds, cam, e, start, stop = jobs[j]
-                rows, flags = handles[(ds.name, cam)]
+                t = tasks[j]
+                rows, flags = handles[(t.dataset, t.camera)]
                 rows.write(prepared, fresh=True)  # 1. the rows (of an episode not yet committed)
-                flags[e : e + 1] = np.ones(1, bool)  # 2. the commit flag
-                rep = by_key[(ds.name, cam)]
+                flags[t.episode : t.episode + 1] = np.ones(1, bool)  # 2. the commit flag
+                rep = by_key[(t.dataset, t.camera)]
                 rep.episodes_computed += 1
-                rep.frames_computed += stop - start
-                bar.update(stop - start)
+                rep.frames_computed += t.stop - t.start
+                bar.update(t.stop - t.start)
         finally:
             bar.close()
     return reports
@@ -616,11 +646,8 @@ def compute_flow(
 def _prepare(ds: Dataset, cam: str, record: dict[str, Any], overwrite: bool) -> np.ndarray:
     """Create or grow ``flow_<cam>`` and ``meta/flow_done_<cam>``, record the settings; returns
     the done flags (E,)."""
-    from lpsdata.store import META_CHUNK
-
-    key, done_key = flow_key(cam), f"flow_done_{cam}"
+    key, done_key = flow_key(cam), flow_done_key(cam)
     h, w = ds.spec.image_size
-    meta = ds.group["meta"]
     old = (ds.attrs.get("flow") or {}).get(cam)
     stale = old is not None and not _same_settings(old, record)
     if overwrite or stale:  # stale without overwrite only when nothing was done (checked before)
@@ -634,12 +661,10 @@ def _prepare(ds: Dataset, cam: str, record: dict[str, Any], overwrite: bool) -> 
             ds.delete_array(key)
     a = ds.create_frame_array(key, (h, w, 2), record["dtype"])
     if a.shape[0] < ds.num_frames:  # the dataset grew since the last run
-        a.resize((ds.num_frames, h, w, 2))
-    if done_key not in meta:  # (the dataset's writer lock is held since create_frame_array)
-        meta.create_array(done_key, shape=(ds.num_episodes,), dtype="bool", chunks=(META_CHUNK,), fill_value=False)
-    flags = meta[done_key]
+        ds.resize_array(key, ds.num_frames)
+    flags = ds.create_episode_array(done_key, "bool", False)
     if flags.shape[0] < ds.num_episodes:
-        flags.resize((ds.num_episodes,))
+        ds.resize_array(done_key, ds.num_episodes, group="meta")
     flow = dict(ds.attrs.get("flow") or {})
     flow[cam] = record
     ds.set_attrs(flow=flow)
@@ -647,7 +672,7 @@ def _prepare(ds: Dataset, cam: str, record: dict[str, Any], overwrite: bool) -> 
 
 
 def _run(
-    tasks: list[tuple[int, str, str, str, int, int]], method: str, params: dict[str, Any], dtype: str, workers: int
+    tasks: list[FlowTask], method: str, params: dict[str, Any], dtype: str, workers: int
 ) -> Iterable[tuple[int, Any]]:
     """Results in task order, at most a few episodes ahead of the writer (memory stays flat).
 
@@ -684,7 +709,7 @@ def _run(
 _DONE = object()
 
 
-def _run_thread(tasks, method: str, params: dict[str, Any], dtype: str) -> Iterable[tuple[int, Any]]:
+def _run_thread(tasks: list[FlowTask], method: str, params: dict[str, Any], dtype: str) -> Iterable[tuple[int, Any]]:
     """One worker: a thread does nothing but the OpenCV calls (which release the GIL); this
     thread reads the episodes ahead, encodes the results and leaves the writing to the caller."""
     threads = cv2.getNumThreads()
@@ -705,13 +730,13 @@ def _run_thread(tasks, method: str, params: dict[str, Any], dtype: str) -> Itera
             outbox.put(e)
 
     it = iter(tasks)
-    by_job = {t[0]: t for t in tasks}
+    by_job = {t.job: t for t in tasks}
 
     def feed() -> bool:
         t = next(it, None)
         if t is None:
             return False
-        inbox.put((t[0], _read_frames(t)))
+        inbox.put((t.job, _read_frames(t)))
         return True
 
     th = threading.Thread(target=compute, name="lps-flow-compute", daemon=True)
@@ -725,7 +750,7 @@ def _run_thread(tasks, method: str, params: dict[str, Any], dtype: str) -> Itera
             in_flight -= 1
             in_flight += feed()
             job, flow = item
-            yield job, _encoder(by_job[job]).prepare(by_job[job][4], encode_flow(flow, dtype))
+            yield job, _encoder(by_job[job]).prepare(by_job[job].start, encode_flow(flow, dtype))
     finally:
         stop.set()
         inbox.put(_DONE)

@@ -28,9 +28,10 @@ import torch
 from torch.utils.data import Dataset as TorchDataset
 from torch.utils.data import Sampler
 
-from lpsdata.chunks import FrameReader
+from lpsdata.chunks import frame_reader
 from lpsdata.errors import LpsError
-from lpsdata.schema import FLOW_PREFIX, array_dir
+from lpsdata.flow import decode_flow, require_flow_done
+from lpsdata.schema import FLOW_PREFIX
 from lpsdata.store import Store, is_frame_key
 
 
@@ -114,7 +115,7 @@ class WindowDataset(TorchDataset):
             self._lowdim.append({k: ds.read(k) for k in self.keys if not is_frame_key(k)})
             for k in self.keys:
                 if k.startswith(FLOW_PREFIX):
-                    _check_flow_done(ds, k, eps)
+                    require_flow_done(ds, k[len(FLOW_PREFIX):], eps)
             self._decoders.append({k: _decoder(ds, k) for k in self.keys if k.startswith(FLOW_PREFIX)})
         self._windows = starts_per_entry
         self._ends = bounds_per_entry
@@ -130,7 +131,7 @@ class WindowDataset(TorchDataset):
             return
         self._frame_arrays = []
         for entry in self.entries:
-            self._frame_arrays.append({k: FrameReader(array_dir(entry.store, entry.dataset, k)) for k in self.keys if is_frame_key(k)})
+            self._frame_arrays.append({k: frame_reader(entry.store, entry.dataset, k) for k in self.keys if is_frame_key(k)})
         self._pid = os.getpid()
 
     def locate(self, index: int) -> tuple[int, int, int]:
@@ -172,26 +173,9 @@ class WindowDataset(TorchDataset):
 def _decoder(ds, key: str):
     """Stored flow may be quantized: return a function raw -> float32 pixels (the dataset's
     flow settings are read once, here)."""
-    from lpsdata import flow as flow_mod
-
     cam = key[len(FLOW_PREFIX):]
     attrs = dict(ds.attrs.get("flow", {}).get(cam, {}))
-    return lambda raw: flow_mod.decode_flow(raw, attrs)
-
-
-def _check_flow_done(ds, key: str, episodes) -> None:
-    """Flow rows of episodes that ``lps flow compute`` has not committed are zeros: refuse them."""
-    from lpsdata import flow as flow_mod
-
-    cam = key[len(FLOW_PREFIX):]
-    done = flow_mod.flow_done(ds, cam)
-    missing = [e for e in episodes if not done[e]]
-    if missing:
-        raise LpsError(
-            f"dataset {ds.name!r}: flow of camera {cam!r} is not computed for {len(missing)} of "
-            f"{len(list(episodes))} episodes (first: {missing[0]}): run `lps flow compute --store "
-            f"{ds.store.path} --dataset {ds.name} --camera {cam}`"
-        )
+    return lambda raw: decode_flow(raw, attrs)
 
 
 def mixture_probabilities(dataset: WindowDataset, weights: Sequence[float] | None = None) -> np.ndarray:

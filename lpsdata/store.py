@@ -37,9 +37,9 @@ import polars as pl
 import zarr
 from zarr.codecs import BloscCodec
 
-from lpsdata.chunks import FrameReader, FrameWriter
+from lpsdata.chunks import FrameWriter, frame_reader, frame_writer
 from lpsdata.errors import LpsError
-from lpsdata.schema import FLOW_PREFIX, FORMAT_VERSION, IMAGE_PREFIX, DatasetSpec, Episode, array_dir
+from lpsdata.schema import FLOW_PREFIX, FORMAT_VERSION, IMAGE_PREFIX, DatasetSpec, Episode
 
 # Chunking, chosen for random 16-frame windows (benchmarks/loader_vs_hdf5.py measures it):
 # a window touches at most two image chunks, and low-dim arrays are read whole into memory.
@@ -156,7 +156,7 @@ class Dataset:
         A missing or undecodable chunk is an :class:`LpsError` naming its file."""
         stop = self.num_frames if stop is None else stop
         self.array(key)  # the error naming the dataset's arrays
-        rows = FrameReader(array_dir(self.store.path, self.name, key))[start:stop]
+        rows = frame_reader(self.store.path, self.name, key)[start:stop]
         return rows if rows.flags.writeable else rows.copy()  # a view of a cached chunk: not the caller's to change
 
     def episode(self, i: int, keys: Iterable[str] | None = None) -> dict[str, np.ndarray]:
@@ -218,7 +218,37 @@ class Dataset:
         n = self.num_frames if length is None else length
         return _create_frame_array(data, key, (n, *shape_tail), dtype)
 
+    def create_episode_array(self, key: str, dtype: str, fill: Any) -> zarr.Array:
+        """Create (or return) a per-episode array ``meta/<key>`` of ``num_episodes`` entries of
+        ``fill``, chunked like the store's own per-episode arrays (e.g. flow's ``flow_done_<camera>``)."""
+        self._require_writable()
+        meta = self.group["meta"]
+        if key in meta:
+            return meta[key]
+        return meta.create_array(key, shape=(self.num_episodes,), dtype=dtype, chunks=(META_CHUNK,), fill_value=fill)
+
+    def resize_array(self, key: str, length: int, group: str = "data") -> None:
+        """Set the length (first axis) of ``<group>/<key>``; rows past a shrunk length are dropped,
+        grown rows read as the fill value until they are written."""
+        self._require_writable()
+        a = self._existing(key, group)
+        if a.shape[0] != length:
+            a.resize((length, *a.shape[1:]))
+
+    def frame_writer(self, key: str, group: str = "data") -> FrameWriter:
+        """The writer of ``<group>/<key>`` for this process, the dataset's one writer (it takes the
+        lock): whole chunk files, each renamed into place (:class:`lpsdata.chunks.FrameWriter`)."""
+        self._require_writable()
+        self._existing(key, group)
+        return frame_writer(self.store.path, self.name, key, group)
+
+    def _existing(self, key: str, group: str) -> zarr.Array:
+        if group not in ("data", "meta") or key not in self.group[group]:
+            raise LpsError(f"{self.store.path}: dataset {self.name!r} has no array {group}/{key}")
+        return self.group[group][key]
+
     def delete_array(self, key: str) -> None:
+        """Delete ``data/<key>`` or, when there is none, ``meta/<key>`` (nothing when neither exists)."""
         self._require_writable()
         if key in self.group["data"]:
             del self.group["data"][key]
@@ -272,7 +302,7 @@ class Dataset:
             a.resize((n1, *a.shape[1:]))
             # rows past the commit record: the chunk shared with committed rows is rewritten
             # whole and renamed into place; the others hold no committed row (lpsdata/chunks.py)
-            w = FrameWriter(array_dir(self.store.path, self.name, key))
+            w = frame_writer(self.store.path, self.name, key)
             w.write(w.prepare(n0, block), fresh=True)
         rows = [self._meta_values(ep) for ep, _ in todo]
         for key in META_ARRAYS:
@@ -329,6 +359,31 @@ class Dataset:
                 fixed.append(f"{self.name}/meta/{key}: {a.shape[0]} -> {e}")
                 a.resize((e, *a.shape[1:]))
         return fixed
+
+    def rebuild_episode_ends(self) -> str | None:
+        """Rewrite a damaged ``meta/episode_ends`` from the ``is_first``/``is_last`` flags (each
+        episode ends at a frame flagged ``is_last`` followed by one flagged ``is_first``), as many
+        entries as the record held. Returns what changed, or None (nothing written) when the flags
+        do not give that many episodes or their source ids are not written (``lps doctor --repair``)."""
+        self._require_writable()
+        raw = np.asarray(self.group["meta/episode_ends"][:], np.int64)
+        written = int(np.flatnonzero(raw)[-1]) + 1 if raw.any() else 0
+        n = self._data_length()
+        data = self.group["data"]
+        is_first = np.asarray(data["is_first"][:n], bool)
+        is_last = np.asarray(data["is_last"][:n], bool)
+        boundary = is_last & np.concatenate([is_first[1:], [True]])
+        cand = np.flatnonzero(boundary).astype(np.int64) + 1
+        if written == 0 or len(cand) < written or not is_first[0]:
+            return None
+        new = cand[:written]
+        sids = self.group["meta/source_id"][:written]
+        if len(sids) < written or not all(str(s) for s in sids):
+            return None
+        changed = [f"episode_ends[{i}]: {int(raw[i])} -> {int(new[i])}" for i in np.flatnonzero(raw[:written] != new)]
+        self.group["meta/episode_ends"][:written] = new
+        self._ends = None
+        return "rebuilt from the is_first/is_last flags: " + ", ".join(changed)
 
     def index_rows(self) -> list[dict[str, Any]]:
         """The index rows of every committed episode, from one read of each per-episode array."""

@@ -88,7 +88,7 @@ def _common(batch: dict[str, Any], cam: str, device: torch.device) -> Batch:
 
 def pretrain_data(cfg) -> StageData:
     """The pretraining mixture: images + flow (``flow``) or per-dataset normalized actions (``eef``)."""
-    from lpsdata.flow import flow_done
+    from lpsdata.flow import require_flow_done
 
     entries = pretrain_entries(cfg)
     cam = cfg.data.camera
@@ -101,14 +101,7 @@ def pretrain_data(cfg) -> StageData:
         if cam not in ds.spec.cameras:
             raise LpsError(f"dataset {e.dataset!r} has no camera {cam!r} (cameras: {', '.join(ds.spec.cameras)}); set data.camera")
         if source == "flow":
-            done = flow_done(ds, cam)
-            eps = range(ds.num_episodes) if e.episodes is None else e.episodes
-            missing = [i for i in eps if not done[i]]
-            if not ds.has(flow_key(cam)) or missing:
-                raise LpsError(
-                    f"dataset {e.dataset!r} in {e.store}: flow_{cam} is missing for {len(missing) or 'all'} episode(s): "
-                    f"run `lps flow compute {e.store} --dataset {e.dataset} --camera {cam}`"
-                )
+            require_flow_done(ds, cam, e.episodes)
         else:
             if ds.spec.action_space is None:
                 raise LpsError(f"dataset {e.dataset!r} has no actions: pretrain.action_source=eef needs them (use flow)")
