@@ -187,7 +187,8 @@ class FrameWriter:
 
     For one writer process (the dataset's lock holder) that fills rows of an array whose length
     is already set, as the flow stage does. Every chunk file is written whole to a temporary name
-    and renamed, so a kill leaves each chunk either as it was or fully updated. A chunk only
+    and renamed, so a kill leaves each chunk either as it was or fully updated (and a failed
+    write, e.g. on a full disk, leaves no temporary file behind). A chunk only
     partly covered by a write keeps its other rows (read from disk, or from the previous write,
     which is kept in memory). Other layouts go through zarr."""
 
@@ -216,10 +217,15 @@ class FrameWriter:
             os.makedirs(path.parent, exist_ok=True)
             self._dirs.add(path.parent)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp") if atomic else path
-        with open(tmp, "wb") as f:
-            f.write(self._layout.encode(chunk) if raw is None else raw)
-        if atomic:
-            os.replace(tmp, path)
+        try:
+            with open(tmp, "wb") as f:
+                f.write(self._layout.encode(chunk) if raw is None else raw)
+            if atomic:
+                os.replace(tmp, path)
+        except BaseException:  # a full disk, Ctrl-C: the chunk stays as it was, and no temporary is left
+            if atomic:
+                tmp.unlink(missing_ok=True)
+            raise
         self._last = (i, chunk) if chunk is not None else None
         CACHE.drop((self._key, i))
 

@@ -416,20 +416,22 @@ def flow_compute_command(ds: Dataset, cam: str) -> str:
 def require_flow_done(ds: Dataset, cam: str, episodes: Iterable[int] | None = None) -> None:
     """The one "is flow computed?" check (the flow stage's reads, the loader, the world model):
     every episode of ``episodes`` (default: all) must have committed ``flow_<cam>`` rows, else
-    :class:`LpsError` names how many are missing, the first of them, and the command to run.
+    :class:`LpsError` names how many are missing, the first five, and the command to run.
     (Rows of episodes not computed hold zeros, which would pass silently.)"""
     n = ds.num_episodes
     eps = np.arange(n) if episodes is None else np.asarray(list(episodes), np.int64).reshape(-1)
     outside = eps[(eps < 0) | (eps >= n)]
     if len(outside):
         raise LpsError(f"dataset {ds.name!r} has {n} episodes; episode {int(outside[0])} does not exist")
-    has_rows = ds.has(flow_key(cam))
-    missing = eps[~flow_done(ds, cam)[eps]] if has_rows else eps
-    if len(missing) or not has_rows:
+    run = f"run `{flow_compute_command(ds, cam)}`"
+    if not ds.has(flow_key(cam)):
+        raise LpsError(f"dataset {ds.name!r} in {ds.store.path} has no array {flow_key(cam)!r} (flow of camera {cam!r} is not computed): {run}")
+    missing = eps[~flow_done(ds, cam)[eps]]
+    if len(missing):
         shown = ", ".join(map(str, missing[:5].tolist())) + (", ..." if len(missing) > 5 else "")
         raise LpsError(
             f"dataset {ds.name!r} in {ds.store.path}: flow of camera {cam!r} is not computed for {len(missing)} of "
-            f"{len(eps)} episodes (episode(s) [{shown}]): run `{flow_compute_command(ds, cam)}`"
+            f"{len(eps)} episodes (episode(s) [{shown}]): {run}"
         )
 
 

@@ -93,6 +93,8 @@ class WindowDataset(TorchDataset):
             ds = store[entry.dataset]
             for key in self.keys:
                 if not ds.has(key):
+                    if key.startswith(FLOW_PREFIX) and key[len(FLOW_PREFIX):] in ds.spec.cameras:
+                        require_flow_done(ds, key[len(FLOW_PREFIX):], entry.episodes)  # names the command to run
                     raise LpsError(f"dataset {entry.dataset!r} in {entry.store} has no array {key!r} (it has {ds.keys})")
             ends = ds.episode_ends
             eps = range(ds.num_episodes) if entry.episodes is None else list(entry.episodes)

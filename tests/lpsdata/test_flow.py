@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import re
+import shlex
 import shutil
 import signal
 import subprocess
@@ -29,8 +31,10 @@ from lpsdata.flow import (
     get_method,
     method_names,
     read_flow,
+    require_flow_done,
     resize_flow,
 )
+from lpsdata.loader import MixtureEntry, WindowDataset
 from lpsdata.store import Store
 from tests.factories import make_episode, make_spec, make_store
 
@@ -382,3 +386,53 @@ def test_write_video_mp4_gif_and_bad_suffix(tmp_path):
     with pytest.raises(LpsError, match="must end in"):
         viz.write_video(frames, tmp_path / "v.webm", fps=5)
     assert not list(tmp_path.glob(".*tmp*"))
+
+
+def hinted_command(error: LpsError) -> list[str]:
+    """The ``lps ...`` command an error tells the user to run, as argv without ``lps``."""
+    m = re.search(r"run `(lps [^`]+)`", str(error))
+    assert m, str(error)
+    argv = shlex.split(m.group(1))
+    assert argv[:3] == ["lps", "flow", "compute"]
+    return argv[1:]
+
+
+def test_missing_flow_errors_name_a_command_that_computes_it(tmp_path):
+    """Every check for missing flow (the flow stage's reads, the loader; the world model calls the
+    same check) names one command, and that command runs and makes the check pass."""
+    spec = make_spec("ds", cameras=("agentview", "wrist"), image_size=20)
+    path = make_store(tmp_path / "my store.zarr", {"ds": (spec, [6, 5])})  # a path the shell must quote
+    entry = MixtureEntry(str(path), "ds")
+    errors = []
+    with Store.open(path) as s:
+        for check in (lambda: require_flow_done(s["ds"], "agentview"), lambda: read_flow(s["ds"], "agentview")):
+            with pytest.raises(LpsError) as e:
+                check()
+            errors.append(e.value)
+    with pytest.raises(LpsError, match="has no array 'flow_agentview'") as e:
+        WindowDataset([entry], ["flow_agentview"], window=4)
+    errors.append(e.value)
+    commands = [hinted_command(e) for e in errors]
+    assert commands[0] == ["flow", "compute", "--store", str(path), "--dataset", "ds", "--camera", "agentview"]
+    assert all(c == commands[0] for c in commands)
+    res = CliRunner().invoke(app, [*commands[0], "-q"])
+    assert res.exit_code == 0 and "ds/agentview: 2 episodes (11 frames) computed" in res.output, res.output
+    with Store.open(path) as s:
+        require_flow_done(s["ds"], "agentview")
+        assert read_flow(s["ds"], "agentview").shape == (11, 20, 20, 2)
+    assert len(WindowDataset([entry], ["flow_agentview"], window=4)) > 0
+
+    with Store.open(path, mode="a") as s:  # the dataset grows: its new episode has no flow yet
+        s["ds"].append_episode(make_episode(spec, 7, index=2))
+    with pytest.raises(LpsError, match=r"not computed for 1 of 3 episodes \(episode\(s\) \[2\]\)") as e:
+        WindowDataset([entry], ["flow_agentview"], window=4)
+    assert hinted_command(e.value) == commands[0]
+    res = CliRunner().invoke(app, [*commands[0], "-q"])
+    assert res.exit_code == 0 and "1 episodes (7 frames) computed, 2 already done" in res.output, res.output
+    assert len(WindowDataset([entry], ["flow_agentview"], window=4)) > 0
+    with Store.open(path) as s:  # episodes are checked as asked, and must exist
+        require_flow_done(s["ds"], "agentview", [0, 2])
+        with pytest.raises(LpsError, match="dataset 'ds' has 3 episodes; episode 3 does not exist"):
+            require_flow_done(s["ds"], "agentview", [3])
+        with pytest.raises(LpsError, match="camera 'wrist'"):
+            require_flow_done(s["ds"], "wrist", [])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import errno
+import hashlib
 import json
 import os
 import signal
@@ -14,10 +16,14 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 import pytest
+import zarr
 
 from lpsdata.errors import LpsError
+from lpsdata.schema import array_dir
 from lpsdata.store import Store
 from tests.factories import make_episode, make_spec, make_store
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_round_trip_two_datasets_different_sizes(tmp_path):
@@ -227,3 +233,115 @@ def test_two_processes_writing_two_datasets_keep_the_index_whole(tmp_path):
     assert df.group_by("dataset").len().sort("dataset").rows() == [("a", 25), ("b", 25)]
     with Store.open(path, "a") as s:  # and it is in step: nothing to repair or rebuild
         assert s.repaired == [] and len(s.index) == 50
+
+
+# ----------------------------------------------------------------------- derived arrays (flow)
+def file_digests(path: Path) -> dict[str, str]:
+    """sha256 of every file of a store: the bytes, not only the values."""
+    return {str(p.relative_to(path)): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(path.rglob("*")) if p.is_file()}
+
+
+def test_derived_array_operations_create_write_grow_and_delete(tmp_path):
+    spec = make_spec("a", image_size=8)
+    path = make_store(tmp_path / "s.zarr", {"a": (spec, [20, 14])})
+    rows = np.random.default_rng(0).normal(size=(34, 8, 8, 2)).astype(np.float16)
+    with Store.open(path, mode="a") as s:
+        ds = s["a"]
+        a = ds.create_frame_array("flow_agentview", (8, 8, 2), "float16")
+        assert a.shape == (34, 8, 8, 2) and a.chunks == (16, 8, 8, 2)
+        flags = ds.create_episode_array("flow_done_agentview", "bool", False)
+        assert flags.shape == (2,) and not flags[:].any()
+        # created once: asking again returns the array as it is
+        assert ds.create_frame_array("flow_agentview", (8, 8, 2), "float16").shape == (34, 8, 8, 2)
+        ds.frame_writer("flow_agentview")[0:34] = rows
+        ds.frame_writer("flow_done_agentview", group="meta")[0:2] = np.ones(2, bool)
+        assert ds.create_episode_array("flow_done_agentview", "bool", False)[:].all()
+        ds.append_episode(make_episode(spec, 9, index=2))
+        ds.resize_array("flow_agentview", ds.num_frames)
+        ds.resize_array("flow_done_agentview", ds.num_episodes, group="meta")
+    with Store.open(path) as s:
+        ds = s["a"]
+        assert ds.array("flow_agentview").shape == (43, 8, 8, 2)
+        np.testing.assert_array_equal(ds.read("flow_agentview", 0, 34), rows)
+        # the chunk files are zarr's own: zarr reads the same rows, and fill past them
+        z = zarr.open_array(str(array_dir(path, "a", "flow_agentview")), mode="r")
+        np.testing.assert_array_equal(z[:34], rows)
+        assert ds.meta("flow_done_agentview").tolist() == [True, True, False]
+    with Store.open(path, mode="a") as s:
+        s["a"].delete_array("flow_agentview")
+        s["a"].delete_array("flow_done_agentview")
+    with Store.open(path) as s:
+        assert not s["a"].has("flow_agentview") and "flow_done_agentview" not in s["a"].group["meta"]
+        assert s["a"].num_episodes == 3 and s["a"].keys == sorted(spec.array_shapes())
+
+
+def test_store_operations_refused_write_nothing(tmp_path):
+    path = make_store(tmp_path / "s.zarr", {"a": (make_spec("a", image_size=8), [20, 14])})
+    with Store.open(path, mode="a") as s:
+        s["a"].create_frame_array("flow_agentview", (8, 8, 2), "float16")
+    before = file_digests(path)
+
+    def operations(ds):
+        return [
+            lambda: ds.create_frame_array("flow_wrist", (8, 8, 2), "float16"),
+            lambda: ds.create_episode_array("flow_done_agentview", "bool", False),
+            lambda: ds.resize_array("flow_agentview", 99),
+            lambda: ds.frame_writer("flow_agentview"),
+            lambda: ds.delete_array("flow_agentview"),
+            lambda: ds.rebuild_episode_ends(),
+        ]
+
+    with Store.open(path) as s:
+        for op in operations(s["a"]):
+            with pytest.raises(LpsError, match="store is open read-only"):
+                op()
+    with Store.open(path, mode="a") as s1, Store.open(path, mode="a") as s2:
+        s1["a"].frame_writer("flow_agentview")  # s1 is the dataset's writer now
+        for op in operations(s2["a"]):
+            with pytest.raises(LpsError, match="dataset 'a' is being written by another process"):
+                op()
+        with pytest.raises(LpsError, match=r"dataset 'a' has no array data/flow_wrist"):
+            s1["a"].resize_array("flow_wrist", 5)
+        with pytest.raises(LpsError, match=r"dataset 'a' has no array meta/flow_done_agentview"):
+            s1["a"].frame_writer("flow_done_agentview", group="meta")
+    assert file_digests(path) == before
+
+
+FAILED_WRITE = textwrap.dedent("""
+    import resource, signal, sys
+    import numpy as np
+    from lpsdata.store import Store
+    path, limit = sys.argv[1], int(sys.argv[2])
+    rows = np.load(sys.argv[3])
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG, like ENOSPC
+    with Store.open(path, mode="a") as s:
+        w = s["a"].frame_writer("flow_agentview")
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+        try:
+            w[0:32] = rows
+        except OSError as e:
+            print(e.errno)
+            sys.exit(3)
+""")
+
+
+def test_failed_frame_write_leaves_each_chunk_as_it_was_or_whole(tmp_path):
+    """A write of two chunks that fails on the second (a full disk): the first is replaced whole,
+    the second keeps its old rows, and no temporary file is left."""
+    path = make_store(tmp_path / "s.zarr", {"a": (make_spec("a", image_size=8), [20, 14])})
+    old = np.ones((34, 8, 8, 2), np.float16)
+    with Store.open(path, mode="a") as s:
+        s["a"].create_frame_array("flow_agentview", (8, 8, 2), "float16")
+        s["a"].frame_writer("flow_agentview")[0:34] = old
+    new = np.concatenate([np.zeros((16, 8, 8, 2)), np.random.default_rng(0).normal(size=(16, 8, 8, 2))]).astype(np.float16)
+    np.save(tmp_path / "rows.npy", new)
+    chunks = array_dir(path, "a", "flow_agentview") / "c"
+    assert (chunks / "1/0/0/0").stat().st_size < 1_000  # ones compress well; the noise chunk does not fit
+    res = subprocess.run([sys.executable, "-c", FAILED_WRITE, str(path), "1000", str(tmp_path / "rows.npy")],
+                         cwd=ROOT, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert res.returncode == 3 and res.stdout.strip() == str(errno.EFBIG), res.stderr
+    assert not list(path.rglob("*.tmp"))
+    with Store.open(path) as s:
+        got = s["a"].read("flow_agentview", 0, 34)
+    np.testing.assert_array_equal(got[:16], new[:16])  # chunk 0: the new rows, whole
+    np.testing.assert_array_equal(got[16:], old[16:])  # chunk 1 and 2: as they were
