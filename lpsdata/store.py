@@ -18,6 +18,10 @@ for writing truncates such rows (a torn write); readers never look past ``episod
 
 ``index.parquet`` is derived data (one row per episode over all datasets), rewritten after each
 append and rebuilt on open when it is out of step.
+
+Every change to a store goes through this module (:class:`Dataset`: append, derived arrays
+such as flow, attributes, repairs) and the chunk writer of :mod:`lpsdata.chunks`; the other
+modules only ask for them, so the dataset's writer lock and the write order live here.
 """
 
 from __future__ import annotations
@@ -237,7 +241,8 @@ class Dataset:
 
     def frame_writer(self, key: str, group: str = "data") -> FrameWriter:
         """The writer of ``<group>/<key>`` for this process, the dataset's one writer (it takes the
-        lock): whole chunk files, each renamed into place (:class:`lpsdata.chunks.FrameWriter`)."""
+        lock): it writes whole chunk files (:class:`lpsdata.chunks.FrameWriter` says when each is
+        renamed into place)."""
         self._require_writable()
         self._existing(key, group)
         return frame_writer(self.store.path, self.name, key, group)

@@ -338,7 +338,7 @@ def test_failed_frame_write_leaves_each_chunk_as_it_was_or_whole(tmp_path):
     chunks = array_dir(path, "a", "flow_agentview") / "c"
     assert (chunks / "1/0/0/0").stat().st_size < 1_000  # ones compress well; the noise chunk does not fit
     res = subprocess.run([sys.executable, "-c", FAILED_WRITE, str(path), "1000", str(tmp_path / "rows.npy")],
-                         cwd=ROOT, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
+                         check=False, cwd=ROOT, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert res.returncode == 3 and res.stdout.strip() == str(errno.EFBIG), res.stderr
     assert not list(path.rglob("*.tmp"))
     with Store.open(path) as s:
