@@ -31,6 +31,7 @@ import numpy as np
 from numcodecs import Blosc, Zstd
 
 from lpsdata.errors import LpsError
+from lpsdata.schema import array_dir
 
 
 class ChunkCache:
@@ -186,7 +187,8 @@ class FrameWriter:
 
     For one writer process (the dataset's lock holder) that fills rows of an array whose length
     is already set, as the flow stage does. Every chunk file is written whole to a temporary name
-    and renamed, so a kill leaves each chunk either as it was or fully updated. A chunk only
+    and renamed, so a kill leaves each chunk either as it was or fully updated (and a failed
+    write, e.g. on a full disk, leaves no temporary file behind). A chunk only
     partly covered by a write keeps its other rows (read from disk, or from the previous write,
     which is kept in memory). Other layouts go through zarr."""
 
@@ -215,10 +217,15 @@ class FrameWriter:
             os.makedirs(path.parent, exist_ok=True)
             self._dirs.add(path.parent)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp") if atomic else path
-        with open(tmp, "wb") as f:
-            f.write(self._layout.encode(chunk) if raw is None else raw)
-        if atomic:
-            os.replace(tmp, path)
+        try:
+            with open(tmp, "wb") as f:
+                f.write(self._layout.encode(chunk) if raw is None else raw)
+            if atomic:
+                os.replace(tmp, path)
+        except BaseException:  # a full disk, Ctrl-C: the chunk stays as it was, and no temporary is left
+            if atomic:
+                tmp.unlink(missing_ok=True)
+            raise
         self._last = (i, chunk) if chunk is not None else None
         CACHE.drop((self._key, i))
 
@@ -240,6 +247,14 @@ class FrameWriter:
         whole = {i: self._layout.encode(rows[i * n - start : (i + 1) * n - start]) for i in range(first, end)}
         parts = [(lo, rows[lo - start : hi - start]) for lo, hi in ((start, first * n), (end * n, stop)) if hi > lo]
         return PreparedRows(start, whole, parts)
+
+    def remove_chunk(self, i: int) -> None:
+        """Delete chunk file ``i`` (``lps doctor --repair`` drops a bad flow chunk this way; its
+        rows read as missing until they are written again)."""
+        self._layout.chunk_path(self.dir, i).unlink(missing_ok=True)
+        if self._last is not None and self._last[0] == i:
+            self._last = None
+        CACHE.drop((self._key, i))
 
     def write(self, prepared: PreparedRows, fresh: bool = False) -> None:
         """Write what :meth:`prepare` made (in this process or another).
@@ -274,6 +289,19 @@ class FrameWriter:
                 chunk = self._current(i)
                 chunk[lo - i * n : hi - i * n] = rows[lo - start : hi - start]
             self._put(i, chunk)
+
+
+def frame_reader(store_path: str | Path, dataset: str, key: str, group: str = "data", cache: ChunkCache | None = None) -> FrameReader:
+    """The reader of one array of a store (needs no :class:`~lpsdata.store.Store`: loader and flow
+    workers read committed rows this way)."""
+    return FrameReader(array_dir(store_path, dataset, key, group), cache)
+
+
+def frame_writer(store_path: str | Path, dataset: str, key: str, group: str = "data") -> FrameWriter:
+    """The writer of one array of a store, without the dataset's lock: only for rows that no
+    committed episode uses (a flow worker's chunks wholly inside the episode it computed).
+    Every other write goes through :meth:`lpsdata.store.Dataset.frame_writer`, which holds the lock."""
+    return FrameWriter(array_dir(store_path, dataset, key, group))
 
 
 @dataclass
