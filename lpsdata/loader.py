@@ -19,7 +19,7 @@ in each process, so the dataset works with ``num_workers > 0``.
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -260,12 +260,14 @@ class StepBatchSampler(Sampler[list[int]]):
 
 def step_loader(
     dataset: WindowDataset, batch_size: int, num_steps: int, start_step: int = 0, seed: int = 0,
-    rank: int = 0, num_workers: int = 0,
+    rank: int = 0, num_workers: int = 0, collate_fn: Callable[[list[dict[str, Any]]], Any] = collate,
+    batches: Callable[[StepBatchSampler], Iterable[list[int]]] | None = None,
 ) -> torch.utils.data.DataLoader:
     """A DataLoader yielding the batches of steps ``start_step .. num_steps-1`` (see
-    :class:`StepBatchSampler`)."""
+    :class:`StepBatchSampler`), stacked by ``collate_fn``. ``batches`` wraps the step sampler
+    (the training stages pass the part of each batch that belongs to one rank of several)."""
     sampler = StepBatchSampler(dataset, batch_size, num_steps, start_step=start_step, seed=seed, rank=rank)
     return torch.utils.data.DataLoader(
-        dataset, batch_sampler=sampler, num_workers=num_workers, collate_fn=collate,
-        persistent_workers=False, prefetch_factor=4 if num_workers > 0 else None,
+        dataset, batch_sampler=batches(sampler) if batches is not None else sampler, num_workers=num_workers,
+        collate_fn=collate_fn, persistent_workers=False, prefetch_factor=4 if num_workers > 0 else None,
     )

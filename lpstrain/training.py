@@ -30,7 +30,8 @@ import torch
 from torch import nn
 
 from lpsdata.errors import LpsError
-from lpsdata.loader import StepBatchSampler, WindowDataset, collate
+from lpsdata.loader import WindowDataset, collate
+from lpsdata.loader import step_loader as data_step_loader
 from lpsdata.stats import Normalizer
 from lpstrain.distributed import DistInfo, RankBatches
 from lpstrain.policy.model import policy_from_meta
@@ -99,11 +100,8 @@ def step_loader(dataset: WindowDataset, batch_size: int, num_steps: int, start_s
     ``k`` depends only on ``(seed, k)``, whatever the number of ranks (see
     :mod:`lpstrain.distributed`). ``key`` names the manifest's batch size in the error for a
     batch that does not split over the ranks; ``collate_fn`` stacks a batch's windows."""
-    sampler = RankBatches(StepBatchSampler(dataset, batch_size, num_steps, start_step=start_step, seed=seed), info, key)
-    return torch.utils.data.DataLoader(
-        dataset, batch_sampler=sampler, num_workers=num_workers, collate_fn=collate_fn,
-        prefetch_factor=4 if num_workers > 0 else None,
-    )
+    return data_step_loader(dataset, batch_size, num_steps, start_step, seed, num_workers=num_workers,
+                            collate_fn=collate_fn, batches=lambda steps: RankBatches(steps, info, key))
 
 
 # ---------------------------------------------------------------------------- checkpoints
