@@ -106,15 +106,15 @@ def phase_ingest(data_dir: Path, store: Path) -> dict:
 
     t0 = time.perf_counter()
     r = ingest_oxe(data_dir, store, image_size=84, progress=False)
-    return {"frames": r.frames, "seconds": time.perf_counter() - t0,
-            "decode_seconds": r.decode_seconds, "write_seconds": r.write_seconds}
+    return {"frames": r.frames_added, "seconds": time.perf_counter() - t0,
+            "decode_seconds": r.read_seconds, "write_seconds": r.write_seconds}
 
 
 def phase_prefill(data_dir: Path, store: Path, episodes: int) -> dict:
     from lpsdata.sources.oxe import ingest_oxe
 
     r = ingest_oxe(data_dir, store, image_size=84, episodes=episodes, progress=False)
-    return {"frames": r.frames, "episodes": r.added}
+    return {"frames": r.frames_added, "episodes": r.episodes_added}
 
 
 def phase_resume(data_dir: Path, store: Path) -> dict:
@@ -126,7 +126,7 @@ def phase_resume(data_dir: Path, store: Path) -> dict:
 
     t0 = time.perf_counter()
     r = ingest_oxe(data_dir, store, image_size=84, progress=False)
-    return {"frames": r.frames, "present": r.present, "seconds": time.perf_counter() - t0}
+    return {"frames": r.frames_added, "present": r.episodes_existing, "seconds": time.perf_counter() - t0}
 
 
 def resume_main(args, large: Path, tmp: Path) -> dict:

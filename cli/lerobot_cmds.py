@@ -37,7 +37,7 @@ def ingest_lerobot_cmd(
     cfg = LeRobotConfig(image_size=parse_image_size(image_size) if image_size else None, task=task,
                         embodiment=embodiment, episodes=picked)
     r = ingest_lerobot(source, store, dataset, cfg, progress=not quiet, skip_bad=skip_bad)
-    typer.echo(r.summary(unit="episode"))
+    typer.echo(r.summary())
 
 
 @export_app.command("lerobot")

@@ -69,12 +69,4 @@ def ingest_oxe_cmd(
         action_keys=action_key or None, language_key=language_key, fps=fps, embodiment=embodiment,
         camera_names=renames or None, reader=reader, progress=show_progress(quiet, progress),
     )
-    skipped = []
-    if r.too_short:
-        skipped.append(f"{r.too_short} shorter than {min_len}")
-    if r.too_long:
-        skipped.append(f"{r.too_long} longer than {max_len}")
-    typer.echo(
-        f"{r.dataset}: {r.added} episodes added ({r.frames} frames, {r.frames_per_s:.0f} frames/s), "
-        f"{r.present} already in the store" + (f", skipped {', '.join(skipped)}" if skipped else "")
-    )
+    typer.echo(r.summary())

@@ -62,7 +62,7 @@ def ingest_robosuite_cmd(
         file, store, dataset=dataset, cameras=parse_cameras(cameras),
         image_size=parse_image_size(image_size) if image_size else None, flip=flip, progress=not quiet, use_model_file=model_file,
     )
-    typer.echo(f"{r['dataset']}: {r['added']} demos added, {r['skipped']} already stored ({r['layout']}, {r['frames']} frames)")
+    typer.echo(r.summary())
 
 
 @export_app.command("robomimic")

@@ -1,4 +1,5 @@
-"""Frame-level transforms shared by every source: resize to the store's size, colour order."""
+"""Frame-level transforms shared by every source: decode (with JPEG shrink-on-decode), resize to
+the store's size, colour order."""
 
 from __future__ import annotations
 
@@ -39,3 +40,36 @@ def to_rgb(frame: np.ndarray, encoding: str) -> np.ndarray:
         f = frame if frame.ndim == 2 else frame[..., 0]
         return np.repeat(f[..., None], 3, axis=-1)
     raise ValueError(f"unsupported image encoding {encoding!r}")
+
+
+JPEG_MARGIN = 1.5
+"""A JPEG is decoded at 1/2, 1/4 or 1/8 scale (libjpeg scales in the DCT domain, much cheaper
+than a full decode) only while that keeps at least ``JPEG_MARGIN`` x the store size; the area
+resize that follows does the final low-pass. Chosen by ``benchmarks/jpeg_shrink.py`` (error
+against a full decode + area resize, mean over 256x320, 480x640, 720x1280 sources to 84, 128,
+224 px, natural-spectrum images with edges and fine stripes, JPEG quality 90; results in
+``benchmarks/results/jpeg_shrink.json``): margin 1 leaves a mean error of 2.7 levels (p99 46),
+above the 2.5 that JPEG q90 itself leaves at store size, because a DCT-scaled image resized by
+~1x aliases; 1.5 leaves 1.0 (p99 26); 2 leaves 0.4 (p99 22) but falls back to a full decode
+more often (e.g. RT-1's 256x320 to 84). 1.5 keeps most of the speed (480x640 to 84: 1/2 scale)
+at well under JPEG's own error."""
+
+
+def jpeg_shrink(shape: tuple[int, ...], size: tuple[int, int]) -> int:
+    """Largest factor in (8, 4, 2) by which a ``shape`` JPEG may be decoded and still be at
+    least ``JPEG_MARGIN`` x ``size = (H, W)``; 1 when none fits."""
+    for k in (8, 4, 2):
+        if shape[0] // k >= JPEG_MARGIN * size[0] and shape[1] // k >= JPEG_MARGIN * size[1]:
+            return k
+    return 1
+
+
+_REDUCED = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+
+
+def imdecode(buf: np.ndarray, shrink: int = 1) -> np.ndarray | None:
+    """Encoded image bytes (``(N,)`` uint8) -> ``(H, W, 3)`` uint8 BGR, or ``None`` when they do
+    not decode. A JPEG is decoded at ``1 / shrink`` scale (see :func:`jpeg_shrink`); other
+    formats at full size."""
+    is_jpeg = buf[:2].tobytes() == b"\xff\xd8"
+    return cv2.imdecode(buf, _REDUCED[shrink] if is_jpeg and shrink in _REDUCED else cv2.IMREAD_COLOR)

@@ -61,8 +61,8 @@ def build_store(cfg, log: Callable[[str], None] = print, progress: bool = True) 
             raise LpsError(f"store_recipe.ingest[{i}].path: {g.path}: no such file")
         r = ingest_robosuite(g.path, store, dataset=g.dataset, cameras=g.cameras, image_size=g.image_size,
                              progress=progress)
-        log(f"store: {g.path} -> {r['dataset']}: {r['added']} demos added, {r['skipped']} already there")
-        report["ingest"].append({"dataset": r["dataset"], "added": r["added"]})
+        log(f"store: {g.path} -> {r.dataset}: {r.episodes_added} demos added, {r.episodes_existing} already there")
+        report["ingest"].append({"dataset": r.dataset, "added": r.episodes_added})
     for f in recipe.flow:
         for t in compute_flow(store, datasets=f.datasets or None, camera=f.camera, method=f.method,
                               workers=f.workers, progress=progress):

@@ -48,7 +48,7 @@ import math
 import os
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -56,8 +56,9 @@ import numpy as np
 import polars as pl
 
 from lpsdata.errors import LpsError
+from lpsdata.imaging import resize_frames
 from lpsdata.schema import ActionSpace, DatasetSpec, Episode, check_name
-from lpsdata.sources.rosbag import IngestReport, existing_spec, ingest_file_episodes
+from lpsdata.sources.ingest import IngestReport, Reading, existing_spec, ingest
 
 CODEBASE_VERSION = "v3.0"
 INFO_PATH = "meta/info.json"
@@ -395,6 +396,11 @@ def lerobot_spec(meta: LeRobotMeta, dataset: str, cfg: LeRobotConfig, plan: dict
     )
 
 
+def lerobot_source_id(root: Path, episode_index: int) -> str:
+    """The store source id of episode ``episode_index`` of the LeRobot dataset at ``root``."""
+    return f"lerobot:{root.resolve()}:{episode_index}"
+
+
 class _DataFiles:
     """The data parquet files of a dataset, one held in memory at a time (episodes are read in
     order, so each file is read once)."""
@@ -418,8 +424,6 @@ def read_episode(meta: LeRobotMeta, ep: dict[str, Any], plan: dict[str, Any], sp
                  data_files: _DataFiles) -> tuple[Episode, float, int]:
     """One LeRobot episode as a store :class:`Episode`; returns ``(episode, worst video skew s,
     frames decoded)``. Everything is read and checked before the caller writes anything."""
-    from lpsdata.imaging import resize_frames
-
     e = int(ep["episode_index"])
     path = meta.data_file(ep)
     rows = data_files.rows(path, e)
@@ -469,7 +473,7 @@ def read_episode(meta: LeRobotMeta, ep: dict[str, Any], plan: dict[str, Any], sp
     if ep.get("source_id"):
         info["lerobot_source_id"] = str(ep["source_id"])
     episode = Episode(
-        source_id=f"lerobot:{meta.root.resolve()}:{e}", images=images, action=action, reward=reward,
+        source_id=lerobot_source_id(meta.root, e), images=images, action=action, reward=reward,
         is_terminal=terminal, proprio=proprio, extras=extras,
         success=None if success is None else bool(success),
         language=language, seed=None if seed is None or int(seed) < 0 else int(seed), info=info,
@@ -491,15 +495,13 @@ def ingest_lerobot(
     One episode at a time: decoded whole (PyAV for videos), checked, appended atomically; an
     episode that fails is skipped, and an error names it after the others are ingested unless
     ``skip_bad``. Idempotent by ``lerobot:<root>:<episode>``."""
-    from tqdm import tqdm
-
     cfg = cfg or LeRobotConfig()
     root = resolve_dataset(source)
     meta = read_meta(root)
     name = check_name("dataset", dataset or re.sub(r"[^A-Za-z0-9_.\-]", "_", root.resolve().name).lstrip("._-") or "lerobot")
     old = existing_spec(Path(store_path), name)
     if cfg.image_size is None and old is not None:
-        cfg.image_size = tuple(old.image_size)
+        cfg = replace(cfg, image_size=tuple(old.image_size))  # a later ingest matches the dataset
     plan = _features_plan(meta)
     spec = lerobot_spec(meta, name, cfg, plan)
     episodes = meta.episodes
@@ -509,34 +511,20 @@ def ingest_lerobot(
         if missing:
             raise LpsError(f"{root}: episode {missing[0]} does not exist (episodes {min(have)}..{max(have)})")
         episodes = [ep for ep in episodes if int(ep["episode_index"]) in set(cfg.episodes)]
-    stored = set()
-    if old is not None:
-        from lpsdata.store import Store
-
-        with Store.open(store_path) as s:
-            stored = s[name].source_ids
-    sid = f"lerobot:{root.resolve()}:"
-    todo = [ep for ep in episodes if f"{sid}{int(ep['episode_index'])}" not in stored]
-    existing = len(episodes) - len(todo)
-    # the media sources' per-file loop, run over episodes: each unit is one episode, named
-    # <root>/episode_NNNNNN in the report's messages
-    by_unit = {root / f"episode_{int(ep['episode_index']):06d}": ep for ep in todo}
+    # each unit of work is one episode, named <root>/episode_NNNNNN in the report's messages
+    by_unit = {root / f"episode_{int(ep['episode_index']):06d}": ep for ep in episodes}
     data_files = _DataFiles()
-    bar = tqdm(total=len(todo), desc=f"ingest {root.name}", unit="ep", disable=not progress)
 
-    def read(unit: Path):
+    def read(unit: Path, stored: frozenset[str]) -> Reading:
+        sid = lerobot_source_id(meta.root, int(by_unit[unit]["episode_index"]))
+        if sid in stored:
+            return Reading(spec, [sid])  # not decoded again
         try:
             ep, skew, decoded = read_episode(meta, by_unit[unit], plan, spec, data_files)
         except LpsError as e:
             raise LpsError(f"{unit}: {e}") from None
-        finally:
-            bar.update(1)
-        return [ep], spec, [], skew, decoded
+        return Reading(spec, [ep], worst_skew_s=skew, decoded=decoded)
 
-    try:
-        report = ingest_file_episodes(list(by_unit), Path(store_path), name, read, skip_bad=skip_bad, unit="episode") if todo else IngestReport(dataset=name)
-    finally:
-        bar.close()
-    report.episodes_existing += existing
+    report = ingest(store_path, name, list(by_unit), read, unit="episode", skip_bad=skip_bad, progress=progress)
     report.notes = plan["notes"] + report.notes
     return report

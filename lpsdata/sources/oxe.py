@@ -15,10 +15,11 @@ Pipeline, one episode in memory at a time:
    not decoded at all);
 3. a per-dataset *standardization function* (:data:`LAYOUTS`, after Octo's) maps the
    dataset's own keys to the store: action, language, success;
-4. :func:`ingest_oxe` applies the episode-length filters and appends the episodes in atomic
-   batches from one writer thread while the next ones decode (re-running resumes: episodes are
-   keyed by shard file + record index). Memory holds one batch (at most 1024 frames or 64 MB of
-   images at store resolution) and two episodes, whatever the dataset's size.
+4. :func:`read_oxe` applies the episode-length filters, and the ingest driver
+   (:mod:`lpsdata.sources.ingest`) appends the episodes in atomic batches from one writer thread
+   while the next ones decode (re-running resumes: episodes are keyed by shard file + record
+   index). Memory holds one batch (at most 1024 frames or 64 MB of images at store resolution)
+   and two episodes, whatever the dataset's size.
 
 Action convention (Octo's): 7 numbers ``[dx, dy, dz, droll, dpitch, dyaw, gripper]``,
 end-effector deltas as the dataset defines them, and an *absolute* gripper in ``[0, 1]`` with
@@ -29,19 +30,24 @@ action (``action_space.kind = "raw"``, one name per dimension).
 from __future__ import annotations
 
 import json
-import queue
-import threading
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 
 from lpsdata.errors import LpsError
-from lpsdata.imaging import resize_frames
-from lpsdata.schema import ActionSpace, DatasetSpec, Episode, check_image_size, check_name
+from lpsdata.imaging import imdecode, jpeg_shrink, resize_frames
+from lpsdata.schema import (
+    ActionSpace,
+    DatasetSpec,
+    Episode,
+    check_image_size,
+    check_name,
+)
+from lpsdata.sources.ingest import IngestReport, Reading, ingest
 from lpsdata.sources.tfrecord import iter_shard
 
 EEF_ACTION_NAMES = ["dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper"]
@@ -443,8 +449,8 @@ class Decoder:
 
     Image features are left encoded by the tfds decode: unused cameras are never decoded, and
     the used ones are decoded here by OpenCV (as tfds does) but, for JPEG, straight at the
-    largest 1/2, 1/4 or 1/8 scale that keeps 1.5x the store size (libjpeg scales in the DCT
-    domain, about twice as fast as a full decode followed by an area resize)."""
+    largest 1/2, 1/4 or 1/8 scale that :func:`lpsdata.imaging.jpeg_shrink` allows (libjpeg
+    scales in the DCT domain, about twice as fast as a full decode followed by an area resize)."""
 
     source: TfdsSource
     cameras: dict[str, str]
@@ -453,11 +459,10 @@ class Decoder:
     fast: bool = True
     """Decode whole step columns (see :meth:`decode`); ``False``: tfds' per-step decode only."""
     _decoders: dict[str, Any] = field(default_factory=dict)
-    _jpeg_flag: dict[str, int] = field(default_factory=dict)
+    _shrink: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        import cv2  # noqa: PLC0415
-        import tensorflow_datasets as tfds  # noqa: PLC0415
+        import tensorflow_datasets as tfds  # noqa: PLC0415  (optional: the metadata reader)
 
         skip: dict[str, Any] = {}
         for key, feat in self.source.step_features.items():
@@ -468,26 +473,15 @@ class Decoder:
                     node = node.setdefault(p, {})
                 node[leaf] = tfds.decode.SkipDecoding()
         self._decoders = {"steps": skip} if skip else {}
-        h, w = self.image_size
-        for cam, key in self.cameras.items():
+        for key in self.cameras.values():
             shape = tuple(self.source.step_features[key].shape)
-            flag = cv2.IMREAD_COLOR
-            for factor, reduced in ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4), (2, cv2.IMREAD_REDUCED_COLOR_2)):
-                # keep 1.5x the store size after scaling: the area resize that follows then
-                # does the final low-pass (a DCT-scaled image resized by ~1x aliases visibly)
-                if shape[0] is not None and shape[1] is not None and shape[0] // factor >= 1.5 * h and shape[1] // factor >= 1.5 * w:
-                    flag = reduced
-                    break
-            self._jpeg_flag[key] = flag
+            known = shape[0] is not None and shape[1] is not None
+            self._shrink[key] = jpeg_shrink(shape, self.image_size) if known else 1
 
     def decode_image(self, key: str, value: Any, where: str) -> np.ndarray:
         """One camera frame (encoded bytes, or an array for a Tensor feature) -> ``(h, w, 3)`` RGB."""
-        import cv2  # noqa: PLC0415
-
         if isinstance(value, (bytes, np.bytes_)):
-            buf = np.frombuffer(value, np.uint8)
-            is_jpeg = buf[:2].tobytes() == b"\xff\xd8"
-            frame = cv2.imdecode(buf, self._jpeg_flag[key] if is_jpeg else cv2.IMREAD_COLOR)
+            frame = imdecode(np.frombuffer(value, np.uint8), self._shrink[key])
             if frame is None:
                 raise LpsError(f"{where}: step key {key!r}: the image bytes do not decode")
             frame = resize_frames(frame, self.image_size)
@@ -602,28 +596,154 @@ def iter_records(source: TfdsSource, reader: str = "python") -> Iterator[RawEpis
             )
 
 
-# ---------------------------------------------------------------------------------- ingest
+# ---------------------------------------------------------------------------------- the reader
 @dataclass
-class IngestReport:
-    """What one ``ingest_oxe`` call did."""
+class OxeConfig:
+    """How an RLDS dataset becomes a store dataset (the options of ``lps ingest oxe``)."""
 
-    dataset: str
-    source: str
-    records: int = 0
-    added: int = 0
-    present: int = 0
-    too_short: int = 0
-    too_long: int = 0
-    frames: int = 0
-    seconds: float = 0.0
-    decode_seconds: float = 0.0
-    """Time spent reading, decoding and standardizing (main thread)."""
-    write_seconds: float = 0.0
-    """Time spent in ``append_episode`` (writer thread; overlaps decoding)."""
+    split: str = "train"
+    episodes: int | None = None
+    """Keep at most this many episodes (those already in the store count, so a re-run with the
+    same arguments resumes and ends with the same set)."""
+    min_len: int = 1
+    """Episodes shorter than this many steps are dropped (and counted)."""
+    max_len: int | None = None
+    """Episodes longer than this many steps are dropped (and counted)."""
+    image_size: int | tuple[int, int] = 84
+    standardize: str | None = None
+    """Use this dataset's standardization instead of the one the TFDS name selects."""
+    image_key: str | None = None
+    """Generic layout (with ``action_keys``): step key of the primary camera."""
+    wrist_key: str | None = None
+    action_keys: list[str] | None = None
+    """Generic layout: step keys of the action, concatenated in order, kept raw."""
+    language_key: str | None = None
+    fps: float | None = None
+    """Generic layout: the dataset's frame rate (default: the known layout's, else 10)."""
+    embodiment: str | None = None
+    camera_names: dict[str, str] | None = None
+    """Renames of the store cameras (``{"primary": "agentview"}``)."""
+    reader: str = "python"
+    """Shard reader: ``python`` or ``tensorflow``."""
 
-    @property
-    def frames_per_s(self) -> float:
-        return self.frames / self.seconds if self.seconds > 0 else 0.0
+    def __post_init__(self) -> None:
+        if self.min_len < 1:
+            raise LpsError(f"--min-len must be >= 1, got {self.min_len}")
+        if self.max_len is not None and self.max_len < self.min_len:
+            raise LpsError(f"--max-len {self.max_len} is below --min-len {self.min_len}")
+        if self.episodes is not None and self.episodes < 1:
+            raise LpsError(f"--episodes must be >= 1, got {self.episodes}")
+
+
+@dataclass
+class OxeSource:
+    """An RLDS dataset checked against a config, ready to stream: what :func:`open_oxe` gives."""
+
+    source: TfdsSource
+    layout: Layout
+    cameras: dict[str, str]
+    """Store camera -> the dataset's image key."""
+    decoder: Decoder
+    name: str
+    """The store dataset's name."""
+    cfg: OxeConfig
+
+
+def open_oxe(data_dir: str | Path, cfg: OxeConfig, dataset: str | None = None) -> OxeSource:
+    """Open a TFDS dataset version directory and check everything about it against ``cfg``
+    (layout, keys, cameras) before anything is decoded or written. ``dataset``: the store
+    dataset's name (default: the TFDS name, or the layout's for an alias)."""
+    size = check_image_size(cfg.image_size)
+    source = open_tfds_dir(data_dir, cfg.split)
+    if cfg.image_key or cfg.action_keys:
+        if not (cfg.image_key and cfg.action_keys):
+            raise LpsError("the generic layout needs both --image-key and --action-key")
+        known = find_layout(cfg.standardize or source.name)
+        layout = generic_layout(
+            source.name, cfg.image_key, list(cfg.action_keys), cfg.wrist_key, cfg.language_key,
+            fps=cfg.fps or (known.fps if known else 10.0),
+            embodiment=cfg.embodiment or (known.embodiment if known else "unknown"),
+        )
+    else:
+        layout = find_layout(cfg.standardize or source.name)
+        if layout is None:
+            raise LpsError(
+                f"{source.path}: no standardization for dataset {cfg.standardize or source.name!r} "
+                f"(known: {', '.join(sorted(LAYOUTS))}); pass --standardize NAME, or --image-key and "
+                f"--action-key for the generic layout. Step keys: {source.describe_keys()}"
+            )
+    for k in cfg.action_keys or []:
+        if k not in source.step_features:
+            raise LpsError(f"{source.path}: --action-key {k!r} is not a step key; step keys: {source.describe_keys()}")
+    if cfg.language_key and cfg.language_key not in source.step_features:
+        raise LpsError(f"{source.path}: --language-key {cfg.language_key!r} is not a step key; step keys: {source.describe_keys()}")
+    cameras = resolve_cameras(source, layout)
+    decoder = Decoder(source, cameras, size)
+    renames = cfg.camera_names or {}
+    for cam, new in renames.items():
+        if cam not in cameras:
+            raise LpsError(f"cannot rename camera {cam!r}: the {layout.name} layout has cameras {sorted(cameras)}")
+        check_name("camera", new)
+    cameras = {renames.get(cam, cam): key for cam, key in cameras.items()}
+    if len(cameras) != len(decoder.cameras):
+        raise LpsError(f"camera names {cfg.camera_names} give two cameras the same name")
+    name = dataset or (source.name if layout.generic or find_layout(source.name) is not layout else layout.name)
+    return OxeSource(source, layout, cameras, decoder, name, cfg)
+
+
+def read_oxe(oxe: OxeSource, stored: frozenset[str] = frozenset()) -> Reading:
+    """The reader of an RLDS dataset: streams its records (one in memory at a time), skipping
+    those in ``stored`` without decoding them, decoding, filtering by length and standardizing
+    the others. The spec is known once the first episode is standardized (its action width)."""
+    cfg, source, layout = oxe.cfg, oxe.source, oxe.layout
+    provenance = {
+        "tfds_name": source.name,
+        "tfds_version": source.version,
+        "data_dir": str(source.path.resolve()),
+        "split": cfg.split,
+        "file_format": source.file_format,
+        "standardization": "generic" if layout.generic else layout.name,
+        "image_keys": oxe.cameras,
+        "gripper": GRIPPER_CONVENTION,
+        "min_len": cfg.min_len,
+        "max_len": cfg.max_len,
+    }
+    reading = Reading(spec=None, episodes=())
+    short, long = f"shorter than {cfg.min_len} steps", f"longer than {cfg.max_len} steps"
+
+    def episodes() -> Iterator[Episode | str]:
+        kept = 0
+        for raw in iter_records(source, cfg.reader):
+            if raw.source_id in stored:
+                kept += 1
+                yield raw.source_id
+            else:
+                traj = oxe.decoder.decode(raw.record, f"{raw.shard}: record {raw.index}")
+                raw.record = b""  # the encoded bytes are no longer needed
+                reading.decoded += traj.length
+                if traj.length < cfg.min_len or (cfg.max_len is not None and traj.length > cfg.max_len):
+                    why = short if traj.length < cfg.min_len else long
+                    reading.dropped[why] = reading.dropped.get(why, 0) + 1
+                    continue
+                std = layout.standardize(traj)
+                episode = _to_episode(raw, traj, std, oxe.cameras)
+                if reading.spec is None:
+                    reading.spec = DatasetSpec(
+                        name=oxe.name, source="oxe", embodiment=layout.embodiment,
+                        task=source.description or source.name, fps=float(layout.fps), cameras=list(oxe.cameras),
+                        image_size=oxe.decoder.image_size,
+                        action_space=ActionSpace(std.action.shape[1], list(std.action_names), std.action_kind),
+                        provenance=provenance,
+                    )
+                del traj, std
+                kept += 1
+                yield episode
+                del episode
+            if cfg.episodes is not None and kept >= cfg.episodes:
+                return
+
+    reading.episodes = episodes()
+    return reading
 
 
 def ingest_oxe(
@@ -631,220 +751,26 @@ def ingest_oxe(
     store_path: str | Path,
     dataset: str | None = None,
     *,
-    split: str = "train",
-    episodes: int | None = None,
-    min_len: int = 1,
-    max_len: int | None = None,
-    image_size: int | tuple[int, int] = 84,
-    standardize: str | None = None,
-    image_key: str | None = None,
-    wrist_key: str | None = None,
-    action_keys: list[str] | None = None,
-    language_key: str | None = None,
-    fps: float | None = None,
-    embodiment: str | None = None,
-    camera_names: dict[str, str] | None = None,
-    reader: str = "python",
     progress: bool = True,
     background_writes: bool = True,
+    **options: Any,
 ) -> IngestReport:
     """Ingest one TFDS (RLDS) dataset version directory into ``store_path`` as dataset
-    ``dataset`` (default: the TFDS name).
+    ``dataset`` (default: the TFDS name). ``options`` are :class:`OxeConfig`'s fields.
 
-    ``episodes`` caps the episodes kept (those already in the store count, so a re-run with the
-    same arguments resumes and ends with the same set); ``min_len`` / ``max_len`` filter by
-    episode length. ``image_key`` / ``action_keys`` select the generic layout for a dataset
-    without a standardization function (they also override a known one). ``camera_names``
-    renames the store cameras (``{"primary": "agentview"}``), e.g. to share one camera name
-    with the other datasets of a pretraining mixture. Everything about the
-    source is checked before the store is touched; each episode is appended atomically.
-    """
-    from tqdm import tqdm  # noqa: PLC0415
-
-    from lpsdata.store import Store  # noqa: PLC0415
-
-    if min_len < 1:
-        raise LpsError(f"--min-len must be >= 1, got {min_len}")
-    if max_len is not None and max_len < min_len:
-        raise LpsError(f"--max-len {max_len} is below --min-len {min_len}")
-    if episodes is not None and episodes < 1:
-        raise LpsError(f"--episodes must be >= 1, got {episodes}")
-    size = check_image_size(image_size)
-
-    source = open_tfds_dir(data_dir, split)
-    if image_key or action_keys:
-        if not (image_key and action_keys):
-            raise LpsError("the generic layout needs both --image-key and --action-key")
-        known = find_layout(standardize or source.name)
-        layout = generic_layout(
-            source.name, image_key, list(action_keys), wrist_key, language_key,
-            fps=fps or (known.fps if known else 10.0),
-            embodiment=embodiment or (known.embodiment if known else "unknown"),
-        )
-    else:
-        layout = find_layout(standardize or source.name)
-        if layout is None:
-            raise LpsError(
-                f"{source.path}: no standardization for dataset {standardize or source.name!r} "
-                f"(known: {', '.join(sorted(LAYOUTS))}); pass --standardize NAME, or --image-key and "
-                f"--action-key for the generic layout. Step keys: {source.describe_keys()}"
-            )
-    for k in action_keys or []:
-        if k not in source.step_features:
-            raise LpsError(f"{source.path}: --action-key {k!r} is not a step key; step keys: {source.describe_keys()}")
-    if language_key and language_key not in source.step_features:
-        raise LpsError(f"{source.path}: --language-key {language_key!r} is not a step key; step keys: {source.describe_keys()}")
-    cameras = resolve_cameras(source, layout)
-    decoder = Decoder(source, cameras, size)
-    for cam, new in (camera_names or {}).items():
-        if cam not in cameras:
-            raise LpsError(f"cannot rename camera {cam!r}: the {layout.name} layout has cameras {sorted(cameras)}")
-        check_name("camera", new)
-    cameras = {(camera_names or {}).get(cam, cam): key for cam, key in cameras.items()}
-    if len(cameras) != len(decoder.cameras):
-        raise LpsError(f"camera names {camera_names} give two cameras the same name")
-    name = dataset or (source.name if layout.generic or find_layout(source.name) is not layout else layout.name)
-
-    provenance = {
-        "tfds_name": source.name,
-        "tfds_version": source.version,
-        "data_dir": str(source.path.resolve()),
-        "split": split,
-        "file_format": source.file_format,
-        "standardization": "generic" if layout.generic else layout.name,
-        "image_keys": cameras,
-        "gripper": GRIPPER_CONVENTION,
-        "min_len": min_len,
-        "max_len": max_len,
-    }
-    report = IngestReport(dataset=name, source=str(source.path))
-    t0 = time.perf_counter()
-    with Store.open(store_path, mode="a", create=True) as store:
-        ds = store[name] if name in store else None
-        appender: _Appender | None = None
-        kept = 0
-        bar = tqdm(total=episodes or source.num_episodes, unit="ep", desc=f"oxe {name}", disable=not progress)
-        try:
-            for raw in iter_records(source, reader):
-                report.records += 1
-                if ds is not None and ds.has_episode(raw.source_id):
-                    report.present += 1
-                    kept += 1
-                    bar.update(1)
-                    if episodes is not None and kept >= episodes:
-                        break
-                    continue
-                where = f"{raw.shard}: record {raw.index}"
-                t_decode = time.perf_counter()
-                traj = decoder.decode(raw.record, where)
-                raw.record = b""  # the encoded bytes are no longer needed
-                if traj.length < min_len:
-                    report.too_short += 1
-                    continue
-                if max_len is not None and traj.length > max_len:
-                    report.too_long += 1
-                    continue
-                std = layout.standardize(traj)
-                episode = _to_episode(raw, traj, std, cameras)
-                report.decode_seconds += time.perf_counter() - t_decode
-                if ds is None:
-                    spec = DatasetSpec(
-                        name=name, source="oxe", embodiment=layout.embodiment, task=source.description or source.name,
-                        fps=float(layout.fps), cameras=list(cameras), image_size=size,
-                        action_space=ActionSpace(std.action.shape[1], list(std.action_names), std.action_kind),
-                        provenance=provenance,
-                    )
-                    episode.arrays(spec)  # validate the first episode before creating anything
-                    ds = store.create_dataset(spec)
-                    ds.source_ids  # noqa: B018  (loaded here, before the writer thread uses the dataset)
-                if appender is None:
-                    appender = _Appender(ds, report, background=background_writes)
-                appender.put(episode)
-                del episode, traj, std
-                kept += 1
-                bar.update(1)
-                if episodes is not None and kept >= episodes:
-                    break
-        finally:
-            bar.close()
-            if appender is not None:
-                appender.close()  # every queued episode is committed (or failed) before we return
-        if appender is not None:
-            appender.raise_error()
-        if ds is not None and report.added:
-            from lpsdata.stats import compute_stats  # noqa: PLC0415
-
-            compute_stats(ds)  # normalization statistics, as every ingest leaves them
-    report.seconds = time.perf_counter() - t0
-    return report
-
-
-class _Appender:
-    """Appends episodes to one dataset from one background thread, so that decoding the next
-    episode overlaps writing this one (OpenCV, blosc and file I/O release the GIL). It is still
-    the only writer of the dataset. The queue holds one episode and a batch is bounded (see
-    ``BATCH_FRAMES``), so memory stays bounded whatever the dataset's size."""
-
-    def __init__(self, ds: Any, report: IngestReport, background: bool = True):
-        self.ds = ds
-        self.report = report
-        self.error: BaseException | None = None
-        self.background = background
-        if background:
-            self.queue: queue.Queue[Episode | None] = queue.Queue(maxsize=1)
-            self.thread = threading.Thread(target=self._run, name="lps-oxe-writer", daemon=True)
-            self.thread.start()
-
-    BATCH_FRAMES = 1024
-    BATCH_BYTES = 64 * 2**20
-    """The writer commits episodes in batches of about this many frames, or of image bytes,
-    whichever comes first (one array growth per batch instead of per episode: with 256 frames
-    per batch the commits cost twice as much per frame; a kill loses at most the uncommitted
-    batch, which a re-run ingests again)."""
-
-    def _append(self, episodes: list[Episode]) -> None:
-        t0 = time.perf_counter()
-        new = {e.source_id: e.length for e in episodes if not self.ds.has_episode(e.source_id)}
-        added = self.ds.append_episodes(episodes)
-        self.report.write_seconds += time.perf_counter() - t0
-        self.report.added += added
-        self.report.present += len(episodes) - added
-        self.report.frames += sum(new.values())
-
-    def _run(self) -> None:
-        pending: list[Episode] = []
-        while True:
-            episode = self.queue.get()
-            if episode is not None and self.error is None:
-                pending.append(episode)
-            full = sum(e.length for e in pending) >= self.BATCH_FRAMES or (
-                sum(im.nbytes for e in pending for im in e.images.values()) >= self.BATCH_BYTES
-            )
-            if pending and (episode is None or full):
-                try:
-                    self._append(pending)
-                except BaseException as e:  # handed to the main thread by raise_error
-                    self.error = e
-                pending = []
-            if episode is None:
-                return
-
-    def put(self, episode: Episode) -> None:
-        self.raise_error()
-        if self.background:
-            self.queue.put(episode)
-        else:
-            self._append([episode])
-
-    def raise_error(self) -> None:
-        if self.error is not None:
-            raise self.error
-
-    def close(self) -> None:
-        if self.background:
-            self.queue.put(None)
-            self.thread.join()
-            self.background = False
+    ``image_key`` / ``action_keys`` select the generic layout for a dataset without a
+    standardization function (they also override a known one); ``camera_names`` renames the
+    store cameras, e.g. to share one camera name with the other datasets of a pretraining
+    mixture. Everything about the source is checked before the store is touched; episodes are
+    appended in atomic batches (:func:`lpsdata.sources.ingest.ingest`; ``background_writes``:
+    from a writer thread) and a re-run resumes (episodes are keyed by shard file + record
+    index)."""
+    cfg = OxeConfig(**options)
+    oxe = open_oxe(data_dir, cfg, dataset)
+    return ingest(
+        store_path, oxe.name, [oxe.source.path], lambda _, stored: read_oxe(oxe, stored), unit="dataset",
+        progress=progress, episode_bar=True, total=cfg.episodes or oxe.source.num_episodes, background=background_writes,
+    )
 
 
 def _to_episode(raw: RawEpisode, t: Trajectory, std: Standard, cameras: dict[str, str]) -> Episode:

@@ -33,15 +33,39 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Sequence
+import time
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from lpsdata.errors import LpsError
-from lpsdata.schema import ActionSpace, DatasetSpec, Episode, check_image_size
+from lpsdata.experts import EXPERT_TASKS, make_expert, run_episode
+from lpsdata.imaging import resize_frames
+from lpsdata.schema import (
+    ActionSpace,
+    DatasetSpec,
+    Episode,
+    check_image_size,
+    check_name,
+)
+from lpsdata.sim import (
+    ACTION_KIND,
+    DEFAULT_CAMERAS,
+    DEFAULT_HORIZON,
+    DEFAULT_IMAGE_SIZE,
+    action_names,
+    check_task_robot,
+    episode_seed,
+    make_env,
+    num_arms,
+    proprio_names,
+)
 from lpsdata.sources import content_digest
+from lpsdata.sources.ingest import IngestReport, Reading, ingest
+from lpsdata.store import Store
 
 SOURCE_COLLECT = "robosuite"
 SOURCE_ROBOMIMIC = "robomimic"
@@ -60,8 +84,6 @@ def _versions() -> dict[str, str]:
 
 def sim_dataset_spec(env: Any, name: str, source: str, with_state: bool = True, **provenance: Any) -> DatasetSpec:
     """The :class:`DatasetSpec` of episodes recorded in a :class:`lpsdata.sim.SimEnv`."""
-    from lpsdata.sim import ACTION_KIND
-
     extras = {}
     if with_state:
         extras["state"] = {"shape": [int(env.get_state().shape[0])], "dtype": "float64"}
@@ -140,18 +162,7 @@ def collect_robosuite(
     this seed count, and collection continues after the last stored index.
 
     Returns ``{"dataset", "stored", "attempted", "successes", "frames", "seconds"}``."""
-    import time
-
-    from tqdm import tqdm
-
-    from lpsdata.experts import make_expert, run_episode
-    from lpsdata.schema import check_name
-    from lpsdata.sim import check_task_robot, episode_seed, make_env
-    from lpsdata.store import Store
-
     check_task_robot(task, robot)
-    from lpsdata.experts import EXPERT_TASKS
-
     if robot not in EXPERT_TASKS.get(task, ()):
         raise LpsError(f"no scripted expert for {task}/{robot}: robots with one are {', '.join(EXPERT_TASKS[task])}")
     if episodes < 1:
@@ -296,8 +307,6 @@ def _env_description(f: Any, path: Path) -> dict[str, Any]:
         layout = "demo.hdf5"
     else:
         raise LpsError(f"{path}: missing key data.attrs['env_args'] (robomimic) or data.attrs['env'] (robosuite demo.hdf5)")
-    from lpsdata.sim import num_arms
-
     arms = 1
     if isinstance(robots, (list, tuple)):
         arms = len(robots)
@@ -347,7 +356,7 @@ def ingest_robosuite(
     flip: bool = True,
     progress: bool = True,
     use_model_file: bool = True,
-) -> dict[str, Any]:
+) -> IngestReport:
     """Ingest a robomimic-layout HDF5 or a robosuite demo.hdf5 into dataset ``dataset`` (default
     ``<task>_<robot>``). ``cameras`` default: every ``*_image`` in the file (robomimic) or
     agentview + robot0_eye_in_hand (demo.hdf5, rendered). ``image_size`` default: the file's
@@ -356,17 +365,20 @@ def ingest_robosuite(
     demo.hdf5 demo in the MuJoCo model it recorded (``model_file``), else in this robosuite's
     default model of the task. Idempotent by the file's content digest and the demo key.
 
-    Returns ``{"dataset", "layout", "added", "skipped", "frames"}``."""
-    from lpsdata.schema import check_name
-
+    Returns the ingest's :class:`~lpsdata.sources.ingest.IngestReport` (one file)."""
     if image_size is not None:
         check_image_size(image_size)
     path = Path(file)
     info = inspect_hdf5(path)
     name = check_name("dataset", dataset or default_dataset_name(info["task"], info["robot"]))
-    if info["layout"] == "robomimic":
-        return _ingest_robomimic(path, store_path, name, info, cameras, image_size, flip, progress)
-    return _ingest_demo_hdf5(path, store_path, name, info, cameras, image_size, progress, use_model_file)
+
+    def read(_: Path, stored: frozenset[str]) -> Reading:
+        if info["layout"] == "robomimic":
+            return read_robomimic(path, name, info, cameras, image_size, flip, stored)
+        return read_demo_hdf5(path, name, info, cameras, image_size, use_model_file, stored)
+
+    # statistics are left to `lps stats` / the recipe's stats step, as for collected datasets
+    return ingest(store_path, name, [path], read, stats=False, progress=progress, episode_bar=True, total=len(info["demos"]))
 
 
 def _check_finite(ds: Any, path: Path, name: str) -> None:
@@ -437,25 +449,23 @@ def _check_robomimic(f: Any, path: Path, demos: list[str], cams: list[str], arms
     return shapes, lengths
 
 
-def _refuse_legacy_ids(ds: Any, path: Path, kind: str, demos: list[str]) -> None:
+def _refuse_legacy_ids(stored: frozenset[str], name: str, path: Path, kind: str, demos: list[str]) -> None:
     """Ids of older lps were ``<kind>:<file name>:<demo>``: they cannot tell this file from
     another of the same name, so resuming over them could skip or duplicate demos."""
-    if any(ds.has_episode(f"{kind}:{path.name}:{d}") for d in demos):
+    if any(f"{kind}:{path.name}:{d}" in stored for d in demos):
         raise LpsError(
-            f"dataset {ds.name!r} holds demos of a file named {path.name!r} ingested by an older lps "
+            f"dataset {name!r} holds demos of a file named {path.name!r} ingested by an older lps "
             "(source ids without the file's content digest): whether they are this file's cannot be "
             "told, ingest into a new --dataset"
         )
 
 
-def _ingest_robomimic(path, store_path, name, info, cameras, image_size, flip, progress) -> dict[str, Any]:
-    from tqdm import tqdm
-
-    from lpsdata.imaging import resize_frames
-    from lpsdata.sim import ACTION_KIND, action_names, proprio_names
-    from lpsdata.store import Store
-
-    with _open_h5(path) as f:
+def read_robomimic(path: Path, name: str, info: dict[str, Any], cameras: Sequence[str] | None,
+                   image_size: int | tuple[int, int] | None, flip: bool, stored: frozenset[str] = frozenset()) -> Reading:
+    """The reader of a robomimic-layout HDF5 (``info``: :func:`inspect_hdf5`'s): every demo is
+    checked before the first is read; demos whose id is in ``stored`` are skipped unread."""
+    f = _open_h5(path)
+    try:
         demos = info["demos"]
         have = info["cameras"]
         cams = parse_cameras(cameras) if cameras else list(have)
@@ -465,7 +475,7 @@ def _ingest_robomimic(path, store_path, name, info, cameras, image_size, flip, p
             if c not in have:
                 raise LpsError(f"{path}: camera {c!r} is not in the file (cameras: {', '.join(have) or 'none'})")
         arms = info.get("arms", 1)
-        shapes, lengths = _check_robomimic(f, path, demos, cams, arms)
+        shapes, _ = _check_robomimic(f, path, demos, cams, arms)
         h, w = shapes[f"{cams[0]}_image"][0][:2]
         for c in cams[1:]:
             if shapes[f"{c}_image"][0][:2] != (h, w) and image_size is None:
@@ -478,13 +488,9 @@ def _ingest_robomimic(path, store_path, name, info, cameras, image_size, flip, p
         kw = info["env_kwargs"]
         env_settings = {
             "robot": info["robot"], "task": info["task"], "cameras": cams, "image_size": list(size),
-            "seed": 0, "horizon": int(kw.get("horizon") or 0) or None, "control_freq": info["control_freq"],
-            "controller": CONTROLLER_FROM_FILE, "render": {"origin": "top-left"},
+            "seed": 0, "horizon": int(kw.get("horizon") or 0) or DEFAULT_HORIZON.get(info["task"], 400),
+            "control_freq": info["control_freq"], "controller": CONTROLLER_FROM_FILE, "render": {"origin": "top-left"},
         }
-        if env_settings["horizon"] is None:
-            from lpsdata.sim import DEFAULT_HORIZON
-
-            env_settings["horizon"] = DEFAULT_HORIZON.get(info["task"], 400)
         spec = DatasetSpec(
             name=name, source=SOURCE_ROBOMIMIC, embodiment=info["robot"], task=info["task"],
             fps=float(info["control_freq"]), cameras=cams, image_size=size,
@@ -494,56 +500,57 @@ def _ingest_robomimic(path, store_path, name, info, cameras, image_size, flip, p
                         "file": str(path), "layout": "robomimic", "flipped": bool(flip),
                         "env_args": json.loads(f["data"].attrs["env_args"])},
         )
-        sparse = not bool(kw.get("reward_shaping", False))
-        added = skipped = frames = 0
-        digest = content_digest(path)
-        with Store.open(store_path, mode="a", create=True) as store:
-            ds = store.create_dataset(spec)
-            _refuse_legacy_ids(ds, path, "robomimic", demos)
-            for d in tqdm(demos, desc=f"ingest {path.name}", unit="demo", disable=not progress):
-                sid = f"robomimic:{digest}:{d}"
-                if ds.has_episode(sid):
-                    skipped += 1
-                    continue
-                g = f["data"][d]
-                obs = g["obs"]
-                images = {}
-                for c in cams:
-                    x = obs[f"{c}_image"][:]
-                    x = x[:, ::-1] if flip else x
-                    images[c] = resize_frames(np.ascontiguousarray(x), size)
-                rewards = np.asarray(g["rewards"][:], np.float32)
-                dones = np.asarray(g["dones"][:]).astype(bool)
-                success = bool(rewards[-1] >= 1.0) if sparse else bool(dones[-1])
-                terminal = np.zeros(len(rewards), bool)
-                terminal[-1] = success
-                proprio = None
-                if has_proprio:
-                    proprio = np.concatenate([obs[k][:] for k in _arm_keys(arms)], axis=1).astype(np.float32)
-                ep = Episode(
-                    source_id=sid, images=images, action=np.asarray(g["actions"][:], np.float32),
-                    reward=rewards, is_terminal=terminal, proprio=proprio,
-                    extras={"state": np.asarray(g["states"][:], np.float64)} if has_state else {},
-                    success=success, info={"file": str(path), "demo": d},
-                )
-                if ds.append_episode(ep):
-                    added += 1
-                    frames += ep.length
-    return {"dataset": name, "layout": "robomimic", "added": added, "skipped": skipped, "frames": frames}
+        _refuse_legacy_ids(stored, name, path, "robomimic", demos)
+    except BaseException:
+        f.close()
+        raise
+    sparse = not bool(kw.get("reward_shaping", False))
+    digest = content_digest(path)
+
+    def episodes() -> Iterator[Episode | str]:
+        for d in demos:
+            sid = f"robomimic:{digest}:{d}"
+            if sid in stored:
+                yield sid
+                continue
+            g = f["data"][d]
+            obs = g["obs"]
+            images = {}
+            for c in cams:
+                x = obs[f"{c}_image"][:]
+                x = x[:, ::-1] if flip else x
+                images[c] = resize_frames(np.ascontiguousarray(x), size)
+            rewards = np.asarray(g["rewards"][:], np.float32)
+            dones = np.asarray(g["dones"][:]).astype(bool)
+            success = bool(rewards[-1] >= 1.0) if sparse else bool(dones[-1])
+            terminal = np.zeros(len(rewards), bool)
+            terminal[-1] = success
+            proprio = None
+            if has_proprio:
+                proprio = np.concatenate([obs[k][:] for k in _arm_keys(arms)], axis=1).astype(np.float32)
+            yield Episode(
+                source_id=sid, images=images, action=np.asarray(g["actions"][:], np.float32),
+                reward=rewards, is_terminal=terminal, proprio=proprio,
+                extras={"state": np.asarray(g["states"][:], np.float64)} if has_state else {},
+                success=success, info={"file": str(path), "demo": d},
+            )
+
+    return Reading(spec, episodes(), close=f.close)
 
 
-def _ingest_demo_hdf5(path, store_path, name, info, cameras, image_size, progress, use_model_file=True) -> dict[str, Any]:
-    from tqdm import tqdm
-
-    from lpsdata.sim import DEFAULT_CAMERAS, DEFAULT_IMAGE_SIZE, check_task_robot, make_env
-    from lpsdata.store import Store
-
+def read_demo_hdf5(path: Path, name: str, info: dict[str, Any], cameras: Sequence[str] | None,
+                   image_size: int | tuple[int, int] | None, use_model_file: bool = True,
+                   stored: frozenset[str] = frozenset()) -> Reading:
+    """The reader of a robosuite demo.hdf5 (``info``: :func:`inspect_hdf5`'s): every demo is
+    checked, then replayed in the simulator to render its frames; demos whose id is in
+    ``stored`` are skipped unreplayed."""
     check_task_robot(info["task"], info["robot"])
     cams = parse_cameras(cameras) if cameras else list(DEFAULT_CAMERAS)
     size = image_size or DEFAULT_IMAGE_SIZE
-    with _open_h5(path) as f:
+    f = _open_h5(path)
+    env = None
+    try:
         demos = info["demos"]
-        lengths = []
         for d in demos:
             g, where = f["data"][d], f"data/{d}"
             states = _need(g, "states", path, where)
@@ -555,42 +562,44 @@ def _ingest_demo_hdf5(path, store_path, name, info, cameras, image_size, progres
             _check_finite(actions, path, f"{where}/actions")
             _check_finite(states, path, f"{where}/states")
         env = make_env(info["robot"], info["task"], cams, size, seed=0, control_freq=info["control_freq"])
-        try:
-            sdim = int(env.get_state().shape[0])
-            for d in demos:
-                if f["data"][d]["states"].shape[1] != sdim:
-                    raise LpsError(
-                        f"{path}: 'data/{d}/states' has {f['data'][d]['states'].shape[1]} values per row, "
-                        f"{info['task']}/{info['robot']} in this robosuite has {sdim}"
-                    )
-            spec = sim_dataset_spec(env, name, SOURCE_COLLECT, file=str(path), layout="demo.hdf5",
-                                    collector="replayed states")
-            added = skipped = frames = 0
-            loaded_xml = None
-            digest = content_digest(path)
-            with Store.open(store_path, mode="a", create=True) as store:
-                ds = store.create_dataset(spec)
-                _refuse_legacy_ids(ds, path, "robosuite-demo", demos)
-                for d in tqdm(demos, desc=f"replay {path.name}", unit="demo", disable=not progress):
-                    sid = f"robosuite-demo:{digest}:{d}"
-                    if ds.has_episode(sid):
-                        skipped += 1
-                        continue
-                    g = f["data"][d]
-                    xml = g.attrs.get("model_file") if use_model_file else None
-                    if xml is not None:
-                        xml = xml.decode() if isinstance(xml, bytes) else str(xml)
-                        if xml != loaded_xml:
-                            env.load_model_xml(xml)  # the recorded model: object sizes, visual placements
-                            loaded_xml = xml
-                    ep = _replay_demo(env, g, cams, sid, {"file": str(path), "demo": d}, reset=xml is None)
-                    lengths.append(ep.length)
-                    if ds.append_episode(ep):
-                        added += 1
-                        frames += ep.length
-        finally:
+        sdim = int(env.get_state().shape[0])
+        for d in demos:
+            if f["data"][d]["states"].shape[1] != sdim:
+                raise LpsError(
+                    f"{path}: 'data/{d}/states' has {f['data'][d]['states'].shape[1]} values per row, "
+                    f"{info['task']}/{info['robot']} in this robosuite has {sdim}"
+                )
+        spec = sim_dataset_spec(env, name, SOURCE_COLLECT, file=str(path), layout="demo.hdf5",
+                                collector="replayed states")
+        _refuse_legacy_ids(stored, name, path, "robosuite-demo", demos)
+    except BaseException:
+        if env is not None:
             env.close()
-    return {"dataset": name, "layout": "demo.hdf5", "added": added, "skipped": skipped, "frames": frames}
+        f.close()
+        raise
+    digest = content_digest(path)
+
+    def episodes() -> Iterator[Episode | str]:
+        loaded_xml = None
+        for d in demos:
+            sid = f"robosuite-demo:{digest}:{d}"
+            if sid in stored:
+                yield sid
+                continue
+            g = f["data"][d]
+            xml = g.attrs.get("model_file") if use_model_file else None
+            if xml is not None:
+                xml = xml.decode() if isinstance(xml, bytes) else str(xml)
+                if xml != loaded_xml:
+                    env.load_model_xml(xml)  # the recorded model: object sizes, visual placements
+                    loaded_xml = xml
+            yield _replay_demo(env, g, cams, sid, {"file": str(path), "demo": d}, reset=xml is None)
+
+    def close() -> None:
+        env.close()
+        f.close()
+
+    return Reading(spec, episodes(), close=close)
 
 
 def _replay_demo(env: Any, g: Any, cams: list[str], sid: str, info: dict, reset: bool = True) -> Episode:

@@ -25,17 +25,31 @@ from __future__ import annotations
 import math
 import re
 import struct
-import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
+from tqdm import tqdm
 
 from lpsdata.errors import LpsError
+from lpsdata.imaging import imdecode, jpeg_shrink, resize_frames, to_rgb
+from lpsdata.schema import (
+    ActionSpace,
+    DatasetSpec,
+    Episode,
+    check_name,
+)
 from lpsdata.sources import path_and_size
-from lpsdata.schema import ActionSpace, DatasetSpec, Episode, check_image_size, check_name
+from lpsdata.sources.ingest import (
+    IngestReport,
+    Reading,
+    default_workers,
+    ingest_files,
+    map_ordered,
+)
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
@@ -282,30 +296,16 @@ def find_bags(path: Path) -> list[Path]:
 
 
 # --------------------------------------------------------------------------- messages -> arrays
-def jpeg_shrink(shape: tuple[int, ...], size: tuple[int, int]) -> int:
-    """Largest factor in (8, 4, 2) by which libjpeg may decode a ``shape`` frame (DCT scaling,
-    much cheaper than a full decode) and still be at least ``size``; 1 when none fits."""
-    for k in (8, 4, 2):
-        if shape[0] // k >= size[0] and shape[1] // k >= size[1]:
-            return k
-    return 1
-
-
-_REDUCED = {2: "IMREAD_REDUCED_COLOR_2", 4: "IMREAD_REDUCED_COLOR_4", 8: "IMREAD_REDUCED_COLOR_8"}
-
-
 def decode_image(
     msg: Any, msgtype: str, where: str, size: tuple[int, int] | None = None, shrink: int = 1
 ) -> tuple[str, np.ndarray]:
     """``("rgb", (H, W, 3) uint8)`` or ``("depth", (H, W) uint16 millimetres)`` from a
     ``sensor_msgs/Image`` or ``CompressedImage``; resized to ``size = (H, W)`` when given
     (area for colour, nearest for depth: interpolated depth invents surfaces). ``shrink``
-    lets JPEG payloads decode at 1/2, 1/4 or 1/8 resolution first (see :func:`jpeg_shrink`).
-    Colour order is converted after resizing: a full-size channel flip costs more than the
-    resize. Raises :class:`LpsError` naming ``where`` on an unsupported encoding or bad data."""
-    import cv2
-
-    from lpsdata.imaging import resize_frames, to_rgb
+    lets JPEG payloads decode at 1/2, 1/4 or 1/8 resolution first (see
+    :func:`lpsdata.imaging.jpeg_shrink`). Colour order is converted after resizing: a full-size
+    channel flip costs more than the resize. Raises :class:`LpsError` naming ``where`` on an
+    unsupported encoding or bad data."""
 
     def finish(kind: str, px: np.ndarray, encoding: str) -> tuple[str, np.ndarray]:
         if kind == "depth":
@@ -326,9 +326,7 @@ def decode_image(
             if img is None or img.dtype != np.uint16:
                 raise LpsError(f"{where}: cannot decode compressedDepth frame (corrupt data)")
             return finish("depth", img, "")
-        is_jpeg = buf[:2].tobytes() == b"\xff\xd8"
-        flag = getattr(cv2, _REDUCED[shrink]) if is_jpeg and shrink in _REDUCED else cv2.IMREAD_COLOR
-        img = cv2.imdecode(buf, flag)
+        img = imdecode(buf, shrink)
         if img is None:
             raise LpsError(f"{where}: cannot decode compressed frame of format {msg.format!r} (corrupt or unsupported)")
         return finish("rgb", img, "bgr8")
@@ -434,37 +432,6 @@ def estimate_fps(stamps: np.ndarray) -> float:
     return float(round(fps)) if abs(fps - round(fps)) <= 0.02 * fps and round(fps) > 0 else round(fps, 2)
 
 
-def map_ordered(fn: Callable[[Any], Any], items: Iterator[Any], workers: int, window: int = 32) -> Iterator[Any]:
-    """``fn`` over ``items`` in a thread pool, results in input order, at most ``window`` items in
-    flight (bounded memory). Worth it because OpenCV's decode and resize release the GIL;
-    ``workers <= 1`` runs inline."""
-    if workers <= 1:
-        yield from map(fn, items)
-        return
-    from collections import deque
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(workers) as pool:
-        pending: deque = deque()
-        for item in items:
-            pending.append(pool.submit(fn, item))
-            if len(pending) >= window:
-                yield pending.popleft().result()
-        while pending:
-            yield pending.popleft().result()
-
-
-def default_workers() -> int:
-    """Decode threads: the cores this process may use, at most 4."""
-    import os
-
-    try:
-        n = len(os.sched_getaffinity(0))
-    except AttributeError:
-        n = os.cpu_count() or 1
-    return max(1, min(4, n))
-
-
 # --------------------------------------------------------------------------- one bag -> episodes
 @dataclass
 class RosbagConfig:
@@ -533,6 +500,33 @@ class BagEpisodes:
     """Image messages decoded (pass 2)."""
 
 
+
+
+@dataclass
+class _Scan:
+    """Pass 1 over a bag: every message's time per topic, the kind and JPEG shrink factor of
+    each image topic (from its first message), and every action message."""
+
+    stamps: dict[str, list[int]]
+    kinds: dict[str, str]
+    shrink: dict[str, int]
+    actions: list[np.ndarray]
+    action_names: list[str] | None
+
+
+@dataclass
+class _Segment:
+    """One episode's resampling plan: segment ``index`` spans reference stamps ``a``-``b``; each
+    topic contributes message ``picks[topic][k]`` (index in bag order) to tick ``grid[k]``."""
+
+    index: int
+    a: int
+    b: int
+    grid: np.ndarray
+    picks: dict[str, np.ndarray]
+    skews: dict[str, float]
+
+
 def read_bag(path: Path, cfg: RosbagConfig, progress: bool = False) -> BagEpisodes:
     """Read one bag into episodes (nothing is written). Raises :class:`LpsError` naming the file
     and the topic on a missing topic, an unsupported type or encoding, or a damaged bag.
@@ -542,335 +536,255 @@ def read_bag(path: Path, cfg: RosbagConfig, progress: bool = False) -> BagEpisod
     (T, H, W) uint16 with ``depth="store"``; ``info`` = file, segment, start/end (ns and s
     from the bag start), per-topic worst skew (s).
     """
-    from tqdm import tqdm
-
     path = Path(path)
     with BagReader(path) as bag:
-        topics = list(cfg.image_topics) + ([cfg.action_topic] if cfg.action_topic else [])
-        for t in topics:
-            if t not in bag.types:
-                raise LpsError(f"{path}: no topic {t!r}; available topics: {bag.describe_topics()}")
-        for t in cfg.image_topics:
-            if bag.types[t] not in IMAGE_TYPES:
-                raise LpsError(f"{path}: topic {t!r} has type {bag.types[t]}, expected sensor_msgs/msg/Image or CompressedImage")
-        if cfg.action_topic and bag.types[cfg.action_topic] not in ACTION_TYPES:
-            raise LpsError(
-                f"{path}: action topic {cfg.action_topic!r} has type {bag.types[cfg.action_topic]}, "
-                f"expected one of {', '.join(ACTION_TYPES)}"
-            )
-
-        # pass 1: times of every message, first image per topic, all actions
-        stamps: dict[str, list[int]] = {t: [] for t in topics}
-        kinds: dict[str, str] = {}
-        shrink: dict[str, int] = {}
-        act_vals: list[np.ndarray] = []
-        act_names: list[str] | None = None
-        total = sum(max(bag.counts.get(t, 0), 0) for t in topics)
-        bar = tqdm(total=total, desc=f"scan {path.name}", unit="msg", disable=not progress, leave=False)
-        for topic, log_ns, raw in bag.raw(topics):
-            bar.update(1)
-            stamps[topic].append(log_ns if cfg.clock == "log" else bag.stamp(topic, raw, log_ns))
-            if topic == cfg.action_topic:
-                msg = bag.decode(topic, raw)
-                vec, names = action_of(msg, bag.types[topic], cfg.action_field)
-                if act_names is None:
-                    act_names = names
-                elif names != act_names:
-                    if sorted(names) != sorted(act_names) or len(vec) != len(names):
-                        raise LpsError(
-                            f"{path}: action topic {topic!r}: message {len(act_vals)} has names {names}, "
-                            f"the first had {act_names}"
-                        )
-                    vec = vec[[names.index(n) for n in act_names]]  # same joints, other order
-                if len(vec) != len(act_names):
-                    raise LpsError(
-                        f"{path}: action topic {topic!r}: message {len(act_vals)} has {len(vec)} "
-                        f"{cfg.action_field} values for {len(act_names)} names"
-                    )
-                act_vals.append(vec)
-            elif topic not in kinds:
-                kinds[topic], first = decode_image(bag.decode(topic, raw), bag.types[topic], f"{path}: topic {topic!r}")
-                shrink[topic] = jpeg_shrink(first.shape, cfg.image_size)
-        bar.close()
-        for t in topics:
-            if not stamps[t]:
-                raise LpsError(f"{path}: topic {t!r} has no messages")
-
+        topics = _check_topics(bag, cfg, path)
+        scan = _scan(bag, topics, cfg, path, progress)
         notes: list[str] = []
-        cam_of = dict(zip(cfg.image_topics, cfg.camera_names or []))
-        rgb_topics = [t for t in cfg.image_topics if kinds[t] == "rgb"]
-        depth_topics = [t for t in cfg.image_topics if kinds[t] == "depth"]
+        rgb_topics = [t for t in cfg.image_topics if scan.kinds[t] == "rgb"]
+        depth_topics = [t for t in cfg.image_topics if scan.kinds[t] == "depth"]
         if depth_topics and cfg.depth == "ignore":
             notes.append(f"depth topics ignored (use --depth store to keep them): {', '.join(depth_topics)}")
             depth_topics = []
         if not rgb_topics:
             raise LpsError(f"{path}: none of the image topics {cfg.image_topics} holds colour images (only depth)")
         used = rgb_topics + depth_topics + ([cfg.action_topic] if cfg.action_topic else [])
-
         # sorted times per topic, and the message index (in bag order) of each sorted entry
-        order = {t: np.argsort(np.asarray(stamps[t], np.int64), kind="stable") for t in used}
-        sorted_t = {t: np.asarray(stamps[t], np.int64)[order[t]] for t in used}
-        fps = cfg.fps or estimate_fps(sorted_t[rgb_topics[0]])
-        period = 1e9 / fps
-
-        # episode segments from the reference topic
-        ref = sorted_t[rgb_topics[0]]
-        if cfg.split_gap is None:
-            bounds = [(int(ref[0]), int(ref[-1]))]
-        else:
-            cuts = np.nonzero(np.diff(ref) > cfg.split_gap * 1e9)[0]
-            starts = np.r_[0, cuts + 1]
-            ends = np.r_[cuts, len(ref) - 1]
-            bounds = [(int(ref[a]), int(ref[b])) for a, b in zip(starts, ends)]
-
+        order = {t: np.argsort(np.asarray(scan.stamps[t], np.int64), kind="stable") for t in used}
+        sorted_t = {t: np.asarray(scan.stamps[t], np.int64)[order[t]] for t in used}
         bag_start = int(min(s[0] for s in sorted_t.values()))
-        plans = []
-        worst = 0.0
-        for k, (a, b) in enumerate(bounds):
-            lo, hi = a - period / 2, b + period / 2
-            sel = {t: np.nonzero((sorted_t[t] >= lo) & (sorted_t[t] <= hi))[0] for t in used}
-            empty = [t for t in used if len(sel[t]) == 0]
-            if empty:
-                notes.append(f"segment {k} ({(a - bag_start) / 1e9:.2f}-{(b - bag_start) / 1e9:.2f} s) skipped: no messages on {', '.join(empty)}")
-                continue
-            start = max(int(sorted_t[t][sel[t][0]]) for t in used)
-            end = min(int(sorted_t[t][sel[t][-1]]) for t in used)
-            n = int(math.floor((end - start) / period + 1e-6)) + 1 if end >= start else 0
-            if n < cfg.min_frames:
-                notes.append(f"segment {k} ({(a - bag_start) / 1e9:.2f}-{(b - bag_start) / 1e9:.2f} s) skipped: {n} frames < {cfg.min_frames}")
-                continue
-            grid = start + np.round(np.arange(n) * period).astype(np.int64)
-            picks, skews = {}, {}
-            for t in used:
-                sub = sel[t]
-                idx, skew = resample_indices(sorted_t[t][sub], grid)
-                picks[t] = order[t][sub[idx]]  # message index in bag order
-                skews[t] = float(skew.max()) / 1e9
-            worst = max(worst, max(skews.values()))
-            late = [f"{t} {v * 1000:.0f} ms" for t, v in skews.items() if v > period / 1e9]
-            if late:
-                notes.append(f"segment {k}: worst skew over one frame period ({period / 1e6:.0f} ms), "
-                             f"messages missing? {', '.join(late)}")
-            plans.append((k, a, b, grid, picks, skews))
-        if not plans:
+        fps = cfg.fps or estimate_fps(sorted_t[rgb_topics[0]])
+        segments, worst = _plan_segments(sorted_t, order, rgb_topics[0], fps, bag_start, cfg, notes)
+        if not segments:
             raise LpsError(f"{path}: no episode of at least {cfg.min_frames} frames: " + "; ".join(notes))
-
-        # pass 2: decode only the picked images
-        needed = {t: set() for t in rgb_topics + depth_topics}
-        for _, _, _, _, picks, _ in plans:
-            for t in needed:
-                needed[t].update(int(i) for i in picks[t])
-        frames: dict[str, dict[int, np.ndarray]] = {t: {} for t in needed}
-        seen = dict.fromkeys(needed, -1)
-        h, w = cfg.image_size
-        bar = tqdm(total=sum(len(v) for v in needed.values()), desc=f"decode {path.name}", unit="frame",
-                   disable=not progress, leave=False)
-        remaining = sum(len(v) for v in needed.values())
-
-        def picked() -> Iterator[tuple[str, int, Any]]:
-            nonlocal remaining
-            for topic, _, raw in bag.raw(list(needed)):
-                seen[topic] += 1
-                if seen[topic] in needed[topic]:
-                    yield topic, seen[topic], bag.decode(topic, raw)  # deserializing holds the GIL: main thread
-                    remaining -= 1
-                    if remaining == 0:
-                        return
-
-        def decode(item: tuple[str, int, Any]) -> tuple[str, int, str, np.ndarray]:
-            topic, i, msg = item
-            kind, img = decode_image(msg, bag.types[topic], f"{path}: topic {topic!r} message {i}",
-                                     size=(h, w), shrink=shrink[topic])
-            return topic, i, kind, img
-
-        for topic, i, kind, img in map_ordered(decode, picked(), cfg.workers):
-            if kind != kinds[topic]:
-                raise LpsError(f"{path}: topic {topic!r} message {i} is {kind}, the first message was {kinds[topic]}")
-            frames[topic][i] = img
-            bar.update(1)
-        bar.close()
-        missing = [t for t in needed if len(frames[t]) != len(needed[t])]
-        if missing:
-            raise LpsError(f"{path}: bag ended early on the second read of {', '.join(missing)} (truncated?)")
-
-        act_arr = np.stack(act_vals).astype(np.float32) if cfg.action_topic else None
-        if act_arr is not None and not np.all(np.isfinite(act_arr)):
-            bad = np.argwhere(~np.isfinite(act_arr))[0]
-            raise LpsError(f"{path}: action topic {cfg.action_topic!r} message {bad[0]} holds NaN or inf")
-        action_space = None
-        if cfg.action_topic:
-            mt = bag.types[cfg.action_topic]
-            action_space = ActionSpace(len(act_names or []), list(act_names or []), action_kind(mt, cfg.action_field))
-            if action_space.dim == 0:
-                raise LpsError(f"{path}: action topic {cfg.action_topic!r} has empty {cfg.action_field} vectors")
-
-        episodes = []
-        resolved = str(path.resolve())
-        identity = path_and_size(path)
-        for k, a, b, grid, picks, skews in plans:
-            images = {cam_of[t]: np.stack([frames[t][int(i)] for i in picks[t]]) for t in rgb_topics}
-            extras = {f"depth_{cam_of[t]}": np.stack([frames[t][int(i)] for i in picks[t]]) for t in depth_topics}
-            info = {
-                "source": "rosbag",
-                "file": resolved,
-                "segment": k,
-                "start_ns": int(grid[0]),
-                "end_ns": int(grid[-1]),
-                "start_s": (int(grid[0]) - bag_start) / 1e9,
-                "end_s": (int(grid[-1]) - bag_start) / 1e9,
-                "fps": fps,
-                "clock": cfg.clock,
-                "topics": {cam_of[t]: t for t in rgb_topics + depth_topics},
-                "action_topic": cfg.action_topic,
-                "worst_skew_s": skews,
-            }
-            episodes.append(Episode(
-                # the raw segment bounds do not depend on fps: the same bag gives the same ids;
-                # the size tells a bag from another recorded later under the same path
-                source_id=f"rosbag:{identity}:{a}-{b}",
-                aliases=(f"rosbag:{resolved}:{a}-{b}",),  # the ids of lps before the size was in them
-                images=images,
-                action=None if act_arr is None else act_arr[picks[cfg.action_topic]],
-                extras=extras,
-                info=info,
-            ))
-        return BagEpisodes(
-            path=path, episodes=episodes, cameras=[cam_of[t] for t in rgb_topics],
-            depth_cameras=[cam_of[t] for t in depth_topics], action_space=action_space, fps=fps,
-            notes=notes, worst_skew_s=worst, decoded=sum(len(v) for v in needed.values()),
-        )
+        frames, decoded = _decode_picked(bag, scan, segments, rgb_topics + depth_topics, cfg, path, progress)
+        action_arr, action_space = _actions(bag, scan, cfg, path)
+    cam_of = dict(zip(cfg.image_topics, cfg.camera_names or []))
+    episodes = []
+    resolved = str(path.resolve())
+    identity = path_and_size(path)
+    for seg in segments:
+        images = {cam_of[t]: np.stack([frames[t][int(i)] for i in seg.picks[t]]) for t in rgb_topics}
+        extras = {f"depth_{cam_of[t]}": np.stack([frames[t][int(i)] for i in seg.picks[t]]) for t in depth_topics}
+        info = {
+            "source": "rosbag",
+            "file": resolved,
+            "segment": seg.index,
+            "start_ns": int(seg.grid[0]),
+            "end_ns": int(seg.grid[-1]),
+            "start_s": (int(seg.grid[0]) - bag_start) / 1e9,
+            "end_s": (int(seg.grid[-1]) - bag_start) / 1e9,
+            "fps": fps,
+            "clock": cfg.clock,
+            "topics": {cam_of[t]: t for t in rgb_topics + depth_topics},
+            "action_topic": cfg.action_topic,
+            "worst_skew_s": seg.skews,
+        }
+        episodes.append(Episode(
+            # the raw segment bounds do not depend on fps: the same bag gives the same ids;
+            # the size tells a bag from another recorded later under the same path
+            source_id=f"rosbag:{identity}:{seg.a}-{seg.b}",
+            aliases=(f"rosbag:{resolved}:{seg.a}-{seg.b}",),  # the ids of lps before the size was in them
+            images=images,
+            action=None if action_arr is None else action_arr[seg.picks[cfg.action_topic]],
+            extras=extras,
+            info=info,
+        ))
+    return BagEpisodes(
+        path=path, episodes=episodes, cameras=[cam_of[t] for t in rgb_topics],
+        depth_cameras=[cam_of[t] for t in depth_topics], action_space=action_space, fps=fps,
+        notes=notes, worst_skew_s=worst, decoded=decoded,
+    )
 
 
-# --------------------------------------------------------------------------- files -> store
-@dataclass
-class IngestReport:
-    """What an ingest of several files did; printed by the CLI."""
-
-    dataset: str
-    files_ok: list[str] = field(default_factory=list)
-    skipped: list[tuple[str, str]] = field(default_factory=list)
-    """``(file, reason)`` of every file that was not ingested."""
-    episodes_added: int = 0
-    episodes_existing: int = 0
-    frames_added: int = 0
-    decoded: int = 0
-    worst_skew_s: float = 0.0
-    notes: list[str] = field(default_factory=list)
-    seconds: float = 0.0
-
-    def summary(self, unit: str = "file") -> str:
-        """What the CLI prints. ``unit``: what the ingest's work items are (``file``, or
-        ``episode`` for a source whose items are the episodes of one dataset)."""
-        files = f"{len(self.files_ok)} file(s) ingested, " if unit == "file" else ""
-        lines = [
-            f"{self.dataset}: {files}{self.episodes_added} episode(s) added "
-            f"({self.frames_added} frames), {self.episodes_existing} already in the store; {self.seconds:.1f} s"
-        ]
-        if self.worst_skew_s:
-            lines.append(f"worst timestamp skew: {self.worst_skew_s * 1000:.1f} ms")
-        lines += [f"note: {n}" for n in self.notes]
-        if self.skipped:
-            lines.append(f"skipped {len(self.skipped)} {unit}(s):")
-            lines += [f"  {f}: {why}" for f, why in self.skipped]
-        return "\n".join(lines)
-
-
-def existing_spec(store_path: Path, dataset: str) -> DatasetSpec | None:
-    """The spec of ``dataset`` when the store exists and holds it (read-only peek)."""
-    from lpsdata.store import Store
-
-    store_path = Path(store_path)
-    if not (store_path / "zarr.json").is_file():
-        return None
-    with Store.open(store_path, mode="r") as s:
-        return s[dataset].spec if dataset in s else None
-
-
-def size_and_rate_defaults(store_path: Path, dataset: str, image_size, cfg) -> None:
-    """Fill ``cfg.image_size`` (from ``image_size``, else the existing dataset's, else the
-    config's default) and ``cfg.fps`` (the existing dataset's when unset), so that a later
-    ingest into the same dataset matches it."""
-    old = existing_spec(store_path, dataset)
-    if image_size is None:
-        image_size = tuple(old.image_size) if old else cfg.image_size
-    cfg.image_size = check_image_size(tuple(image_size))
-    if cfg.fps is None and old is not None:
-        cfg.fps = float(old.fps)
-
-
-def ingest_file_episodes(
-    files: Sequence[Path],
-    store_path: Path,
-    dataset: str,
-    read: Callable[[Path], tuple[list[Episode], DatasetSpec, list[str], float, int]],
-    on_first: Callable[[DatasetSpec], None] | None = None,
-    skip_bad: bool = False,
-    unit: str = "file",
-) -> IngestReport:
-    """The per-file loop shared by the media sources: ``read(file)`` returns
-    ``(episodes, spec, notes, worst_skew_s, decoded)`` or raises :class:`LpsError`; a file that
-    fails (or whose spec does not match the dataset) is skipped, the others are appended. The
-    store is created at the first file that reads; when no file reads, nothing is written and
-    the error is raised (the file's own message for a single file). When some files were
-    skipped, the good ones are kept (a re-run resumes) and :class:`LpsError` names the bad
-    ones, unless ``skip_bad`` accepts them (the report lists them)."""
-    from lpsdata.stats import compute_stats
-    from lpsdata.store import Store
-
-    t0 = time.perf_counter()
-    report = IngestReport(dataset=dataset)
-    store = None
-    ds = None
-    try:
-        for f in files:
-            try:
-                episodes, spec, notes, skew, decoded = read(f)
-                if ds is None:
-                    old = existing_spec(store_path, dataset)
-                    if old is not None and (diffs := old.compatible_with(spec)):
-                        raise LpsError(f"dataset {dataset!r} exists with other settings: " + "; ".join(diffs))
-                    store = Store.open(store_path, mode="a", create=True)
-                    ds = store.create_dataset(spec)
-                    if on_first is not None:
-                        on_first(ds.spec)
-                elif diffs := ds.spec.compatible_with(spec):
-                    raise LpsError(f"does not match dataset {dataset!r}: " + "; ".join(diffs))
-            except LpsError as e:
-                msg = str(e)
-                report.skipped.append((str(f), msg[len(str(f)) + 2:] if msg.startswith(f"{f}: ") else msg))
-                continue
-            for ep in episodes:
-                if ds.append_episode(ep):
-                    report.episodes_added += 1
-                    report.frames_added += ep.length
-                else:
-                    report.episodes_existing += 1
-            report.files_ok.append(str(f))
-            report.notes += [f"{Path(f).name}: {n}" for n in notes]
-            report.worst_skew_s = max(report.worst_skew_s, skew)
-            report.decoded += decoded
-        if ds is not None and report.episodes_added:
-            compute_stats(ds)
-    finally:
-        if store is not None:
-            store.close()
-    report.seconds = time.perf_counter() - t0
-    if not report.files_ok:
-        if len(report.skipped) == 1:
-            f, why = report.skipped[0]
-            raise LpsError(f"{f}: {why}")
+def _check_topics(bag: BagReader, cfg: RosbagConfig, path: Path) -> list[str]:
+    """The topics to read (images, then the action topic), each checked to exist with a type
+    this reader understands."""
+    topics = list(cfg.image_topics) + ([cfg.action_topic] if cfg.action_topic else [])
+    for t in topics:
+        if t not in bag.types:
+            raise LpsError(f"{path}: no topic {t!r}; available topics: {bag.describe_topics()}")
+    for t in cfg.image_topics:
+        if bag.types[t] not in IMAGE_TYPES:
+            raise LpsError(f"{path}: topic {t!r} has type {bag.types[t]}, expected sensor_msgs/msg/Image or CompressedImage")
+    if cfg.action_topic and bag.types[cfg.action_topic] not in ACTION_TYPES:
         raise LpsError(
-            f"none of {len(report.skipped)} files could be ingested: "
-            + "; ".join(f"{Path(f).name}: {why}" for f, why in report.skipped)
+            f"{path}: action topic {cfg.action_topic!r} has type {bag.types[cfg.action_topic]}, "
+            f"expected one of {', '.join(ACTION_TYPES)}"
         )
-    if report.skipped and not skip_bad:
+    return topics
+
+
+def _scan(bag: BagReader, topics: list[str], cfg: RosbagConfig, path: Path, progress: bool) -> _Scan:
+    """Pass 1: times of every message, the first image per topic, all actions."""
+    scan = _Scan(stamps={t: [] for t in topics}, kinds={}, shrink={}, actions=[], action_names=None)
+    total = sum(max(bag.counts.get(t, 0), 0) for t in topics)
+    bar = tqdm(total=total, desc=f"scan {path.name}", unit="msg", disable=not progress, leave=False)
+    for topic, log_ns, raw in bag.raw(topics):
+        bar.update(1)
+        scan.stamps[topic].append(log_ns if cfg.clock == "log" else bag.stamp(topic, raw, log_ns))
+        if topic == cfg.action_topic:
+            scan.actions.append(_action_vector(bag.decode(topic, raw), bag.types[topic], scan, cfg, path))
+        elif topic not in scan.kinds:
+            scan.kinds[topic], first = decode_image(bag.decode(topic, raw), bag.types[topic], f"{path}: topic {topic!r}")
+            scan.shrink[topic] = jpeg_shrink(first.shape, cfg.image_size)
+    bar.close()
+    for t in topics:
+        if not scan.stamps[t]:
+            raise LpsError(f"{path}: topic {t!r} has no messages")
+    return scan
+
+
+def _action_vector(msg: Any, msgtype: str, scan: _Scan, cfg: RosbagConfig, path: Path) -> np.ndarray:
+    """One action message as a vector in the joint order of the topic's first message."""
+    topic = cfg.action_topic
+    vec, names = action_of(msg, msgtype, cfg.action_field)
+    if scan.action_names is None:
+        scan.action_names = names
+    elif names != scan.action_names:
+        if sorted(names) != sorted(scan.action_names) or len(vec) != len(names):
+            raise LpsError(
+                f"{path}: action topic {topic!r}: message {len(scan.actions)} has names {names}, "
+                f"the first had {scan.action_names}"
+            )
+        vec = vec[[names.index(n) for n in scan.action_names]]  # same joints, other order
+    if len(vec) != len(scan.action_names):
         raise LpsError(
-            f"{len(report.skipped)} of {len(files)} {unit}(s) could not be ingested: "
-            + "; ".join(f"{f}: {why}" for f, why in report.skipped)
-            + f" (the {len(report.files_ok)} other {unit}(s) were ingested, {report.episodes_added} episode(s) added;"
-            f" fix or remove the bad {unit}(s) and re-run, or pass --skip-bad to skip them)"
+            f"{path}: action topic {topic!r}: message {len(scan.actions)} has {len(vec)} "
+            f"{cfg.action_field} values for {len(scan.action_names)} names"
         )
-    return report
+    return vec
+
+
+def _plan_segments(
+    sorted_t: dict[str, np.ndarray], order: dict[str, np.ndarray], reference: str, fps: float, bag_start: int,
+    cfg: RosbagConfig, notes: list[str],
+) -> tuple[list[_Segment], float]:
+    """Episode segments from the reference topic (the whole bag, or cut at gaps), each resampled
+    on its own tick grid from the topics' sorted times (``order``: the bag-order index of each
+    sorted entry); segments that a topic leaves empty or that are too short are dropped (with a
+    note). Returns the segments and the worst skew over all of them."""
+    used = list(sorted_t)
+    period = 1e9 / fps
+    ref = sorted_t[reference]
+    if cfg.split_gap is None:
+        bounds = [(int(ref[0]), int(ref[-1]))]
+    else:
+        cuts = np.nonzero(np.diff(ref) > cfg.split_gap * 1e9)[0]
+        starts = np.r_[0, cuts + 1]
+        ends = np.r_[cuts, len(ref) - 1]
+        bounds = [(int(ref[a]), int(ref[b])) for a, b in zip(starts, ends)]
+
+    segments = []
+    worst = 0.0
+    for k, (a, b) in enumerate(bounds):
+        span = f"segment {k} ({(a - bag_start) / 1e9:.2f}-{(b - bag_start) / 1e9:.2f} s)"
+        lo, hi = a - period / 2, b + period / 2
+        sel = {t: np.nonzero((sorted_t[t] >= lo) & (sorted_t[t] <= hi))[0] for t in used}
+        empty = [t for t in used if len(sel[t]) == 0]
+        if empty:
+            notes.append(f"{span} skipped: no messages on {', '.join(empty)}")
+            continue
+        start = max(int(sorted_t[t][sel[t][0]]) for t in used)
+        end = min(int(sorted_t[t][sel[t][-1]]) for t in used)
+        n = int(math.floor((end - start) / period + 1e-6)) + 1 if end >= start else 0
+        if n < cfg.min_frames:
+            notes.append(f"{span} skipped: {n} frames < {cfg.min_frames}")
+            continue
+        grid = start + np.round(np.arange(n) * period).astype(np.int64)
+        picks, skews = {}, {}
+        for t in used:
+            sub = sel[t]
+            idx, skew = resample_indices(sorted_t[t][sub], grid)
+            picks[t] = order[t][sub[idx]]  # message index in bag order
+            skews[t] = float(skew.max()) / 1e9
+        worst = max(worst, max(skews.values()))
+        late = [f"{t} {v * 1000:.0f} ms" for t, v in skews.items() if v > period / 1e9]
+        if late:
+            notes.append(f"segment {k}: worst skew over one frame period ({period / 1e6:.0f} ms), "
+                         f"messages missing? {', '.join(late)}")
+        segments.append(_Segment(k, a, b, grid, picks, skews))
+    return segments, worst
+
+
+def _decode_picked(
+    bag: BagReader, scan: _Scan, segments: list[_Segment], image_topics: list[str], cfg: RosbagConfig,
+    path: Path, progress: bool,
+) -> tuple[dict[str, dict[int, np.ndarray]], int]:
+    """Pass 2: decode (in ``cfg.workers`` threads), convert and resize only the image messages
+    the segments picked. Returns ``{topic: {message index: frame}}`` and the messages decoded."""
+    needed: dict[str, set[int]] = {t: set() for t in image_topics}
+    for seg in segments:
+        for t in needed:
+            needed[t].update(int(i) for i in seg.picks[t])
+    frames: dict[str, dict[int, np.ndarray]] = {t: {} for t in needed}
+    seen = dict.fromkeys(needed, -1)
+    count = sum(len(v) for v in needed.values())
+    remaining = count
+    bar = tqdm(total=count, desc=f"decode {path.name}", unit="frame", disable=not progress, leave=False)
+
+    def picked() -> Iterator[tuple[str, int, Any]]:
+        nonlocal remaining
+        for topic, _, raw in bag.raw(list(needed)):
+            seen[topic] += 1
+            if seen[topic] in needed[topic]:
+                yield topic, seen[topic], bag.decode(topic, raw)  # deserializing holds the GIL: main thread
+                remaining -= 1
+                if remaining == 0:
+                    return
+
+    def decode(item: tuple[str, int, Any]) -> tuple[str, int, str, np.ndarray]:
+        topic, i, msg = item
+        kind, img = decode_image(msg, bag.types[topic], f"{path}: topic {topic!r} message {i}",
+                                 size=cfg.image_size, shrink=scan.shrink[topic])
+        return topic, i, kind, img
+
+    for topic, i, kind, img in map_ordered(decode, picked(), cfg.workers):
+        if kind != scan.kinds[topic]:
+            raise LpsError(f"{path}: topic {topic!r} message {i} is {kind}, the first message was {scan.kinds[topic]}")
+        frames[topic][i] = img
+        bar.update(1)
+    bar.close()
+    missing = [t for t in needed if len(frames[t]) != len(needed[t])]
+    if missing:
+        raise LpsError(f"{path}: bag ended early on the second read of {', '.join(missing)} (truncated?)")
+    return frames, count
+
+
+def _actions(bag: BagReader, scan: _Scan, cfg: RosbagConfig, path: Path) -> tuple[np.ndarray | None, ActionSpace | None]:
+    """Every action message as ``(M, A)`` float32 (in bag order) and the action space; ``(None,
+    None)`` without an action topic."""
+    if not cfg.action_topic:
+        return None, None
+    arr = np.stack(scan.actions).astype(np.float32)
+    if not np.all(np.isfinite(arr)):
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise LpsError(f"{path}: action topic {cfg.action_topic!r} message {bad[0]} holds NaN or inf")
+    names = list(scan.action_names or [])
+    space = ActionSpace(len(names), names, action_kind(bag.types[cfg.action_topic], cfg.action_field))
+    if space.dim == 0:
+        raise LpsError(f"{path}: action topic {cfg.action_topic!r} has empty {cfg.action_field} vectors")
+    return arr, space
+
+
+# --------------------------------------------------------------------------- bags -> store
+def read_rosbag(
+    path: Path, cfg: RosbagConfig, dataset: str, embodiment: str = "unknown", task: str = "", progress: bool = False
+) -> Reading:
+    """The reader of one bag: its episodes (:func:`read_bag`) and the spec of dataset ``dataset``
+    they make."""
+    r = read_bag(path, cfg, progress=progress)
+    extras = {f"depth_{c}": {"shape": list(cfg.image_size), "dtype": "uint16"} for c in r.depth_cameras}
+    spec = DatasetSpec(
+        name=dataset, source="rosbag", embodiment=embodiment, task=task, fps=r.fps,
+        cameras=r.cameras, image_size=cfg.image_size, action_space=r.action_space, extras=extras,
+        provenance={
+            "image_topics": dict(zip(cfg.camera_names or [], cfg.image_topics)),
+            "action_topic": cfg.action_topic, "action_field": cfg.action_field,
+            "episode_split": cfg.episode_split, "clock": cfg.clock, "depth": cfg.depth,
+        },
+    )
+    return Reading(spec, r.episodes, notes=r.notes, worst_skew_s=r.worst_skew_s, decoded=r.decoded)
 
 
 def ingest_rosbag(
@@ -886,36 +800,14 @@ def ingest_rosbag(
 ) -> IngestReport:
     """Ingest bags (files, ROS2 bag directories, or directories holding bags) into one dataset.
 
-    ``image_size`` / ``cfg.fps`` default to the existing dataset's when there is one (else 84x84
-    and the first bag's image rate); the first bag that reads fixes them for the others.
-    A bag that does not read is an error after the others are ingested, unless ``skip_bad``.
+    ``image_size`` / ``cfg.fps`` default to the existing dataset's when there is one (else
+    ``cfg.image_size`` and the first bag's image rate); the first bag that reads fixes them for
+    the others. A bag that does not read is an error after the others are ingested, unless
+    ``skip_bad``. ``cfg`` is not changed.
     """
-    from tqdm import tqdm
-
     files = [b for p in paths for b in find_bags(Path(p))]
-    size_and_rate_defaults(store_path, dataset, image_size, cfg)
 
-    bar = tqdm(files, desc="bags", unit="bag", disable=not progress or len(files) < 2)
+    def read(f: Path, bag_cfg: RosbagConfig) -> Reading:
+        return read_rosbag(f, bag_cfg, dataset, embodiment, task, progress=progress)
 
-    def read(f: Path):
-        bar.set_postfix_str(Path(f).name)
-        r = read_bag(f, cfg, progress=progress)
-        if cfg.fps is None:
-            cfg.fps = r.fps  # every later bag is resampled to the first one's rate
-        extras = {f"depth_{c}": {"shape": list(cfg.image_size), "dtype": "uint16"} for c in r.depth_cameras}
-        spec = DatasetSpec(
-            name=dataset, source="rosbag", embodiment=embodiment, task=task, fps=r.fps,
-            cameras=r.cameras, image_size=cfg.image_size, action_space=r.action_space, extras=extras,
-            provenance={
-                "image_topics": dict(zip(cfg.camera_names or [], cfg.image_topics)),
-                "action_topic": cfg.action_topic, "action_field": cfg.action_field,
-                "episode_split": cfg.episode_split, "clock": cfg.clock, "depth": cfg.depth,
-            },
-        )
-        bar.update(1)
-        return r.episodes, spec, r.notes, r.worst_skew_s, r.decoded
-
-    try:
-        return ingest_file_episodes(files, Path(store_path), dataset, read, skip_bad=skip_bad)
-    finally:
-        bar.close()
+    return ingest_files(files, store_path, dataset, cfg, read, image_size=image_size, skip_bad=skip_bad, progress=progress)

@@ -21,12 +21,21 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
+from tqdm import tqdm
 
 from lpsdata.errors import LpsError
+from lpsdata.imaging import resize_frames
 from lpsdata.schema import DatasetSpec, Episode, check_name
 from lpsdata.sources import path_and_size
-from lpsdata.sources.rosbag import IngestReport, default_workers, ingest_file_episodes, map_ordered, size_and_rate_defaults
+from lpsdata.sources.ingest import (
+    IngestReport,
+    Reading,
+    default_workers,
+    ingest_files,
+    map_ordered,
+)
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".webm", ".mov", ".m4v")
 TRUNCATION_TOLERANCE = 0.02
@@ -91,8 +100,6 @@ class VideoEpisodes:
 def open_video(path: Path):
     """``(cv2.VideoCapture, declared fps, declared frame count)``; :class:`LpsError` naming the
     file when it is empty or cannot be opened."""
-    import cv2
-
     path = Path(path)
     if not path.is_file():
         raise LpsError(f"{path}: no such file")
@@ -117,10 +124,6 @@ def read_video(path: Path, cfg: VideoConfig, progress: bool = False) -> VideoEpi
     action; ``info`` = file, episode index, start/end seconds in the video, source frame range,
     source and stored fps.
     """
-    from tqdm import tqdm
-
-    from lpsdata.imaging import resize_frames
-
     path = Path(path)
     cap, declared_fps, declared_n = open_video(path)
     try:
@@ -205,6 +208,20 @@ def read_video(path: Path, cfg: VideoConfig, progress: bool = False) -> VideoEpi
                          worst_skew_s=skew, decoded=decoded)
 
 
+def read_video_file(
+    path: Path, cfg: VideoConfig, dataset: str, embodiment: str = "human", task: str = "play", progress: bool = False
+) -> Reading:
+    """The reader of one video: its episodes (:func:`read_video`) and the spec of the
+    action-free dataset ``dataset`` they make."""
+    r = read_video(path, cfg, progress=progress)
+    spec = DatasetSpec(
+        name=dataset, source="video", embodiment=embodiment, task=task, fps=r.fps,
+        cameras=[cfg.camera], image_size=cfg.image_size, action_space=None,
+        provenance={"episode_seconds": cfg.episode_seconds, "min_seconds": cfg.min_seconds},
+    )
+    return Reading(spec, r.episodes, notes=r.notes, worst_skew_s=r.worst_skew_s, decoded=r.decoded)
+
+
 def ingest_video(
     paths: Sequence[Path],
     store_path: Path,
@@ -218,30 +235,14 @@ def ingest_video(
 ) -> IngestReport:
     """Ingest video files (or directories of them) into one action-free dataset.
 
-    ``image_size`` / ``cfg.fps`` default to the existing dataset's when there is one (else 84x84
-    and the first video's rate); the first video that reads fixes the rate for the others.
-    A video that does not read is an error after the others are ingested, unless ``skip_bad``.
+    ``image_size`` / ``cfg.fps`` default to the existing dataset's when there is one (else
+    ``cfg.image_size`` and the first video's rate); the first video that reads fixes the rate
+    for the others. A video that does not read is an error after the others are ingested, unless
+    ``skip_bad``. ``cfg`` is not changed.
     """
-    from tqdm import tqdm
-
     files = [v for p in paths for v in find_videos(Path(p))]
-    size_and_rate_defaults(store_path, dataset, image_size, cfg)
-    bar = tqdm(files, desc="videos", unit="video", disable=not progress or len(files) < 2)
 
-    def read(f: Path):
-        bar.set_postfix_str(Path(f).name)
-        r = read_video(f, cfg, progress=progress)
-        if cfg.fps is None:
-            cfg.fps = r.fps
-        spec = DatasetSpec(
-            name=dataset, source="video", embodiment=embodiment, task=task, fps=r.fps,
-            cameras=[cfg.camera], image_size=cfg.image_size, action_space=None,
-            provenance={"episode_seconds": cfg.episode_seconds, "min_seconds": cfg.min_seconds},
-        )
-        bar.update(1)
-        return r.episodes, spec, r.notes, r.worst_skew_s, r.decoded
+    def read(f: Path, video_cfg: VideoConfig) -> Reading:
+        return read_video_file(f, video_cfg, dataset, embodiment, task, progress=progress)
 
-    try:
-        return ingest_file_episodes(files, Path(store_path), dataset, read, skip_bad=skip_bad)
-    finally:
-        bar.close()
+    return ingest_files(files, store_path, dataset, cfg, read, image_size=image_size, skip_bad=skip_bad, progress=progress)

@@ -196,12 +196,12 @@ def test_two_robomimic_files_with_one_name_are_two_sources_and_reruns_resume(tmp
     write_robomimic(tmp_path / "x" / "demo.hdf5", lengths=(6, 9))
     write_robomimic(tmp_path / "y" / "demo.hdf5", lengths=(5, 7))
     store = tmp_path / "s.zarr"
-    assert ingest_robosuite(tmp_path / "x" / "demo.hdf5", store, dataset="d", progress=False)["added"] == 2
-    assert ingest_robosuite(tmp_path / "y" / "demo.hdf5", store, dataset="d", progress=False)["added"] == 2
+    assert ingest_robosuite(tmp_path / "x" / "demo.hdf5", store, dataset="d", progress=False).episodes_added == 2
+    assert ingest_robosuite(tmp_path / "y" / "demo.hdf5", store, dataset="d", progress=False).episodes_added == 2
     before = digests(store)
     shutil.copy(tmp_path / "x" / "demo.hdf5", tmp_path / "moved.hdf5")  # the same file elsewhere
     r = ingest_robosuite(tmp_path / "moved.hdf5", store, dataset="d", progress=False)
-    assert (r["added"], r["skipped"]) == (0, 2)
+    assert (r.episodes_added, r.episodes_existing) == (0, 2)
     assert digests(store) == before
     with Store.open(store) as s:
         assert list(s["d"].episode_lengths) == [6, 9, 5, 7]

@@ -83,7 +83,7 @@ def test_fractal_ingest_counts_lengths_actions_language_images(sources, tmp_path
     src = open_tfds_dir(d)
     assert src.name == "fractal20220817_data" and src.num_episodes == 5 and len(src.shards) == 2
     r = ingest_oxe(d, tmp_path / "s.zarr", progress=False)
-    assert (r.added, r.frames, r.present) == (5, sum(FRACTAL_LENGTHS), 0)
+    assert (r.episodes_added, r.frames_added, r.episodes_existing) == (5, sum(FRACTAL_LENGTHS), 0)
     with Store.open(tmp_path / "s.zarr") as s:
         ds = s["fractal20220817_data"]
         assert ds.num_episodes == 5 and list(ds.episode_lengths) == FRACTAL_LENGTHS
@@ -139,7 +139,7 @@ def test_language_table_from_array_record(sources, tmp_path):
     d, originals = sources["language_table"]
     assert open_tfds_dir(d).file_format == "array_record"
     r = ingest_oxe(d, tmp_path / "s.zarr", progress=False)
-    assert r.added == 2
+    assert r.episodes_added == 2
     with Store.open(tmp_path / "s.zarr") as s:
         ds = s["language_table"]
         assert list(ds.episode_lengths) == [4, 6] and ds.spec.embodiment == "xarm"
@@ -199,17 +199,17 @@ def test_length_filters_episode_cap_and_resume(sources, tmp_path):
     d, _ = sources["fractal20220817_data"]
     store = tmp_path / "s.zarr"
     r = ingest_oxe(d, store, min_len=6, max_len=10, progress=False)  # lengths 6 9 4 12 7
-    assert (r.added, r.too_short, r.too_long) == (3, 1, 1)
+    assert r.episodes_added == 3 and r.dropped == {"shorter than 6 steps": 1, "longer than 10 steps": 1}
     with Store.open(store) as s:
         assert list(s["fractal20220817_data"].episode_lengths) == [6, 9, 7]
     r = ingest_oxe(d, store, min_len=6, max_len=10, progress=False)  # idempotent re-run
-    assert (r.added, r.present) == (0, 3)
+    assert (r.episodes_added, r.episodes_existing) == (0, 3)
 
     store2 = tmp_path / "capped.zarr"
     r = ingest_oxe(d, store2, dataset="rt1", episodes=2, progress=False)
-    assert r.added == 2 and r.records == 2  # stops reading after the cap
+    assert r.episodes_added == 2 and r.decoded == sum(FRACTAL_LENGTHS[:2])  # stops reading after the cap
     r = ingest_oxe(d, store2, dataset="rt1", episodes=4, progress=False)  # resumes
-    assert (r.added, r.present) == (2, 2)
+    assert (r.episodes_added, r.episodes_existing) == (2, 2)
     with Store.open(store2) as s:
         assert list(s["rt1"].episode_lengths) == FRACTAL_LENGTHS[:4]
 
@@ -277,7 +277,7 @@ def test_unknown_layout_lists_keys_and_generic_fallback(sources, tmp_path):
         d, tmp_path / "s.zarr", image_key="observation/image",
         action_keys=["action/world_vector", "action/gripper_closedness_action"], progress=False,
     )
-    assert r.added == 1
+    assert r.episodes_added == 1
     with Store.open(tmp_path / "s.zarr") as s:
         ds = s["my_robot_data"]
         assert ds.spec.action_space.kind == "raw" and ds.spec.provenance["standardization"] == "generic"
@@ -302,7 +302,7 @@ def test_tensorflow_reader_needs_tensorflow(sources, tmp_path):
             ingest_oxe(sources["kuka"][0], tmp_path / "s.zarr", reader="tensorflow", progress=False)
     else:  # with TensorFlow installed both readers give the same store
         r = ingest_oxe(sources["kuka"][0], tmp_path / "s.zarr", reader="tensorflow", progress=False)
-        assert r.added == 2
+        assert r.episodes_added == 2
 
 
 def test_gripper_helpers():
@@ -325,7 +325,7 @@ def test_cli_ingest_oxe_and_one_line_errors(sources, tmp_path):
                               "--min-len", "6", "--image-size", "16", "--camera-name", "primary=agentview",
                               "--camera-name", "wrist=robot0_eye_in_hand", "--no-progress"])
     assert res.exit_code == 0, res.output
-    assert "taco_play: 2 episodes added" in res.output and "skipped 1 shorter than 6" in res.output
+    assert "taco_play: 2 episode(s) added" in res.output and "dropped 1 episode(s) shorter than 6 steps" in res.output
     with Store.open(tmp_path / "s.zarr") as s:
         ds = s["taco_play"]
         assert ds.spec.image_size == (16, 16) and ds.spec.cameras == ["agentview", "robot0_eye_in_hand"]

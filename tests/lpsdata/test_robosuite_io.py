@@ -67,12 +67,12 @@ def test_ingest_robomimic_layout(tmp_path):
     written = write_robomimic(f)
     store = tmp_path / "s.zarr"
     r = ingest_robosuite(f, store, progress=False)
-    assert r == {"dataset": "Lift_Panda", "layout": "robomimic", "added": 2, "skipped": 0, "frames": 15}
+    assert (r.dataset, r.episodes_added, r.episodes_existing, r.frames_added) == ("Lift_Panda", 2, 0, 15)
     with Store.open(store) as s:
         ds = s["Lift_Panda"]
         assert ds.spec.source == "robomimic" and ds.spec.cameras == ["agentview", "robot0_eye_in_hand"]
         assert ds.spec.image_size == (16, 16) and ds.spec.proprio_dim == 9
-        assert ds.spec.provenance["env"]["robot"] == "Panda"
+        assert ds.spec.provenance["env"]["robot"] == "Panda" and ds.spec.provenance["layout"] == "robomimic"
         for i, d in enumerate(("demo_0", "demo_1")):
             ep = ds.episode(i)
             np.testing.assert_array_equal(ep["image_agentview"], written[d]["images"]["agentview"])  # flipped upright
@@ -80,11 +80,11 @@ def test_ingest_robomimic_layout(tmp_path):
             assert ep["state"].shape == (len(ep["action"]), 32) and ep["state"].dtype == np.float64
             assert ds.episode_meta(i)["success"] is True and ep["is_terminal"][-1]
     again = ingest_robosuite(f, store, progress=False)  # idempotent
-    assert again["added"] == 0 and again["skipped"] == 2
+    assert again.episodes_added == 0 and again.episodes_existing == 2
     r2 = ingest_robosuite(f, store, dataset="small", cameras=["agentview"], image_size=8, progress=False)
     with Store.open(store) as s:
         assert s["small"].spec.image_size == (8, 8) and s["small"].keys.count("image_agentview") == 1
-    assert r2["added"] == 2
+    assert r2.episodes_added == 2
 
 
 def test_ingest_errors_name_the_key_and_leave_store_unchanged(tmp_path):
@@ -205,9 +205,10 @@ def test_ingest_robosuite_demo_hdf5_replays_states(tmp_path):
     env.close()
     store = tmp_path / "s.zarr"
     r = ingest_robosuite(demo, store, cameras=["agentview"], image_size=32, progress=False)
-    assert r["layout"] == "demo.hdf5" and r["added"] == 1
+    assert r.episodes_added == 1
     with Store.open(store) as s:
         ds = s["Lift_Panda"]
+        assert ds.spec.provenance["layout"] == "demo.hdf5"
         ep = ds.episode(0)
         T = len(actions)
         assert ep["image_agentview"].shape == (T, 32, 32, 3) and ep["image_agentview"].std() > 5

@@ -134,9 +134,11 @@ def test_ros2_bag_without_message_definitions_uses_standard_types(bags, tmp_path
 
 
 def test_large_jpeg_decodes_reduced_then_resizes(tmp_path):
-    from lpsdata.sources.rosbag import jpeg_shrink
+    from lpsdata.imaging import jpeg_shrink
 
-    assert jpeg_shrink((480, 640, 3), (84, 84)) == 4 and jpeg_shrink((100, 100), (84, 84)) == 1
+    # decoded at the smallest DCT scale that keeps 1.5x the store size (lpsdata.imaging.JPEG_MARGIN)
+    assert jpeg_shrink((480, 640, 3), (84, 84)) == 2 and jpeg_shrink((720, 1280, 3), (84, 84)) == 4
+    assert jpeg_shrink((100, 100), (84, 84)) == 1 and jpeg_shrink((1080, 1920, 3), (64, 64)) == 8
     bag = write_bag(tmp_path / "jpeg.bag", "ros1", n_frames=5, size=(360, 400), compressed_format="jpeg")
     r = read_bag(bag, cfg(image_topics=[WRIST], action_topic=None))
     frames = r.episodes[0].images["cam_wrist"].astype(int)
