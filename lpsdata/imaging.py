@@ -45,14 +45,24 @@ def to_rgb(frame: np.ndarray, encoding: str) -> np.ndarray:
 JPEG_MARGIN = 1.5
 """A JPEG is decoded at 1/2, 1/4 or 1/8 scale (libjpeg scales in the DCT domain, much cheaper
 than a full decode) only while that keeps at least ``JPEG_MARGIN`` x the store size; the area
-resize that follows does the final low-pass. Chosen by ``benchmarks/jpeg_shrink.py`` (error
-against a full decode + area resize, mean over 256x320, 480x640, 720x1280 sources to 84, 128,
-224 px, natural-spectrum images with edges and fine stripes, JPEG quality 90; results in
-``benchmarks/results/jpeg_shrink.json``): margin 1 leaves a mean error of 2.7 levels (p99 46),
-above the 2.5 that JPEG q90 itself leaves at store size, because a DCT-scaled image resized by
-~1x aliases; 1.5 leaves 1.0 (p99 26); 2 leaves 0.4 (p99 22) but falls back to a full decode
-more often (e.g. RT-1's 256x320 to 84). 1.5 keeps most of the speed (480x640 to 84: 1/2 scale)
-at well under JPEG's own error."""
+resize that follows does the final low-pass (a DCT-scaled image resized by ~1x aliases).
+Chosen by ``benchmarks/jpeg_shrink.py`` (``benchmarks/results/jpeg_shrink.json``): error
+against a full decode + area resize, in 8-bit levels, over 256x320, 480x640 and 720x1280
+JPEGs (quality 90, natural-image spectrum, edges, fine stripes) to 84, 128 and 224 px:
+
+=========  ==========  =========  ========================  ===================
+margin     mean error  p99 error  480x640 -> 84 (mean/p99)  speed vs full decode
+=========  ==========  =========  ========================  ===================
+1          2.73        46         3.90 / 43  (1/4 scale)    1.78x
+1.5        1.02        26         1.16 / 14  (1/2 scale)    1.46x
+2          0.38        22         1.16 / 14  (1/2 scale)    1.31x
+=========  ==========  =========  ========================  ===================
+
+JPEG q90 itself leaves 2.46 (mean) against the uncompressed image, 0.99 at 480x640 -> 84: at
+margin 1 the shrink adds about four times JPEG's own error at the most common setting; 1.5
+brings it to JPEG's level and keeps most of the speed; 2 falls back to a full decode more
+often (RT-1's 256x320 -> 84, 480x640 -> 128). Speeds: mean over the cases, one thread, on a
+loaded 2-core machine (noisy)."""
 
 
 def jpeg_shrink(shape: tuple[int, ...], size: tuple[int, int]) -> int:
