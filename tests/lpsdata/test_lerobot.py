@@ -173,8 +173,10 @@ def test_h264_export_file_rollover_and_resumed_ingest(tmp_path):
 
     first = ingest_lerobot(out, back, "b", LeRobotConfig(episodes=[1]))
     assert first.episodes_added == 1
-    rest = ingest_lerobot(out, back, "b")  # resumes: episode 1 is not decoded again
+    cfg = LeRobotConfig()
+    rest = ingest_lerobot(out, back, "b", cfg)  # resumes: episode 1 is not decoded again
     assert (rest.episodes_added, rest.episodes_existing) == (2, 1)
+    assert cfg == LeRobotConfig()  # the dataset's image size was used, not written into the config
     with Store.open(src) as a, Store.open(back) as b:
         order = [int(b["b"].episode_meta(i)["info"]["episode_index"]) for i in range(3)]
         assert order == [1, 0, 2]

@@ -333,3 +333,17 @@ def test_decode_image_encodings_padding_and_depth():
         decode_image(img("rgb8", 3, 4, gray.reshape(-1), 12), IMAGE, "t")
     with pytest.raises(LpsError, match="cannot decode compressed frame"):
         decode_image(SimpleNamespace(format="jpeg", data=np.zeros(50, np.uint8)), COMPRESSED, "t")
+
+
+def test_ingest_derives_size_and_rate_without_changing_the_config(bags, tmp_path):
+    """The first bag fixes the rate and the existing dataset the size; the caller's config stays
+    as it was given."""
+    store = tmp_path / "s.zarr"
+    c = cfg(image_topics=[FRONT], action_topic=None)
+    ingest_rosbag([bags["ros1"]], store, "r", c, image_size=(24, 32))
+    again = cfg(image_topics=[FRONT], action_topic=None)
+    ingest_rosbag([bags["sqlite3"]], store, "r", again)  # the dataset's size and rate
+    assert c == again == cfg(image_topics=[FRONT], action_topic=None)
+    assert c.fps is None and c.image_size == (84, 84)
+    with Store.open(store) as s:
+        assert s["r"].spec.image_size == (24, 32) and s["r"].spec.fps == 10.0 and s["r"].num_episodes == 2

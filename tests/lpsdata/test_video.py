@@ -119,3 +119,13 @@ def test_cli_video(tmp_path):
         assert s["play"].spec.source == "video"
     res = CliRunner().invoke(app, ["ingest", "video", str(tmp_path / "missing.mp4"), "--store", str(store), "--dataset", "play"])
     assert res.exit_code == 1 and res.output.strip().startswith("error:") and len(res.output.strip().splitlines()) == 1
+
+
+def test_ingest_leaves_the_config_unchanged(tmp_path):
+    cfg = VideoConfig(episode_seconds=0)
+    store = tmp_path / "s.zarr"
+    ingest_video([write_video(tmp_path / "a.avi", n_frames=20, fps=20.0)], store, "h", cfg, image_size=(12, 16))
+    ingest_video([write_video(tmp_path / "b.avi", n_frames=20, fps=20.0)], store, "h", cfg)
+    assert cfg == VideoConfig(episode_seconds=0) and cfg.fps is None
+    with Store.open(store) as s:
+        assert s["h"].spec.image_size == (12, 16) and s["h"].spec.fps == 20.0 and s["h"].num_episodes == 2
