@@ -3,14 +3,15 @@
 against the reference (a full decode, then an area resize), for the rules "keep at least
 ``m`` x the store size after the DCT scaling" with ``m`` in 1, 1.5, 2.
 
-    python benchmarks/jpeg_shrink.py [--repeat 25] [--out benchmarks/results/jpeg_shrink.json]
+    PYTHONPATH=. python benchmarks/jpeg_shrink.py [--repeat 40] [--out benchmarks/results/jpeg_shrink.json]
 
-Inputs (made here): images with a natural-image spectrum (power ~ 1/f^2, random phases) plus
+Inputs (made here): images with a natural-image spectrum (``tests.factories.natural_image``) plus
 sharp-edged shapes and a band of fine stripes (where aliasing shows first), encoded as JPEG
 quality 90, at the source sizes of the datasets lps reads (RT-1 256x320, 480x640 cameras,
 720x1280) and the store sizes in use (84, 128, 224). Error: mean and 99th percentile of the
 absolute difference to the reference, in 8-bit levels, over all pixels and channels. Time:
-decode + resize per frame, best of ``--repeat`` (per scale factor), one thread (``cv2.setNumThreads(1)``).
+decode + resize per frame, best of ``--repeat`` interleaved rounds (per scale factor), one thread
+(``cv2.setNumThreads(1)``).
 """
 
 from __future__ import annotations
@@ -23,25 +24,18 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from tests.factories import natural_image
+
 MARGINS = (1.0, 1.5, 2.0)
 SOURCES = ((256, 320), (480, 640), (720, 1280))
 TARGETS = (84, 128, 224)
 REDUCED = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
 
 
-def natural_image(h: int, w: int, rng: np.random.Generator) -> np.ndarray:
-    """(h, w, 3) uint8: 1/f amplitude noise per channel, a few filled shapes, a stripe band."""
-    fy = np.fft.fftfreq(h)[:, None]
-    fx = np.fft.rfftfreq(w)[None, :]
-    f = np.sqrt(fx**2 + fy**2)
-    f[0, 0] = 1.0
-    chans = []
-    for _ in range(3):
-        spec = (rng.normal(size=f.shape) + 1j * rng.normal(size=f.shape)) / f
-        spec[0, 0] = 0
-        x = np.fft.irfft2(spec, s=(h, w))
-        chans.append((x - x.mean()) / (x.std() + 1e-9))
-    img = np.clip(128 + 40 * np.stack(chans, -1), 0, 255).astype(np.uint8)
+def test_image(h: int, w: int, seed: int) -> np.ndarray:
+    """(h, w, 3) uint8: a natural-spectrum image, a few anti-aliased shapes and lines, a stripe band."""
+    rng = np.random.default_rng(seed)
+    img = natural_image(h, w, seed)
     for _ in range(6):
         c = tuple(int(v) for v in rng.integers(0, 256, 3))
         p = (int(rng.integers(0, w)), int(rng.integers(0, h)))
@@ -67,26 +61,29 @@ def decode_resize(buf: np.ndarray, k: int, size: tuple[int, int]) -> np.ndarray:
     return cv2.resize(img, (size[1], size[0]), interpolation=cv2.INTER_AREA)
 
 
-def best_time(fn, repeat: int) -> float:
-    best = float("inf")
+def best_times(bufs: list[np.ndarray], size: tuple[int, int], factors: list[int], repeat: int) -> dict[int, float]:
+    """Seconds per frame of decode + resize at each scale factor: the best of ``repeat`` rounds,
+    each round timing every factor once in turn (so that a load spike hits them alike)."""
+    best = dict.fromkeys(factors, float("inf"))
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - t0)
+        for k in factors:
+            t0 = time.perf_counter()
+            for b in bufs:
+                decode_resize(b, k, size)
+            best[k] = min(best[k], (time.perf_counter() - t0) / len(bufs))
     return best
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--repeat", type=int, default=25)
+    p.add_argument("--repeat", type=int, default=40)
     p.add_argument("--images", type=int, default=4, help="images per source size")
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/jpeg_shrink.json"))
     args = p.parse_args()
     cv2.setNumThreads(1)
-    rng = np.random.default_rng(0)
     rows = []
     for shape in SOURCES:
-        originals = [natural_image(*shape, rng) for _ in range(args.images)]
+        originals = [test_image(*shape, seed) for seed in range(args.images)]
         bufs = [cv2.imencode(".jpg", im, [cv2.IMWRITE_JPEG_QUALITY, 90])[1] for im in originals]
         for t in TARGETS:
             size = (t, t)
@@ -94,14 +91,13 @@ def main() -> None:
             # the error JPEG itself leaves at store size: the scale the others are judged on
             jpeg = np.concatenate([np.abs(cv2.resize(im, (t, t), interpolation=cv2.INTER_AREA).astype(np.int16)
                                           - r.astype(np.int16)).ravel() for im, r in zip(originals, refs)])
-            ref_s = best_time(lambda: [decode_resize(b, 1, size) for b in bufs], args.repeat) / len(bufs)
-            times: dict[int, float] = {}  # per scale factor: rules that pick the same factor share a timing
+            # per scale factor: rules that pick the same factor share a timing
+            times = best_times(bufs, size, sorted({1, *(factor_for(shape, size, m) for m in MARGINS)}), args.repeat)
+            ref_s = times[1]
             for m in MARGINS:
                 k = factor_for(shape, size, m)
                 outs = [decode_resize(b, k, size) for b in bufs]
                 err = np.concatenate([np.abs(o.astype(np.int16) - r.astype(np.int16)).ravel() for o, r in zip(outs, refs)])
-                if k not in times:
-                    times[k] = ref_s if k == 1 else best_time(lambda: [decode_resize(b, k, size) for b in bufs], args.repeat) / len(bufs)
                 s = times[k]
                 rows.append({
                     "source": list(shape), "target": t, "margin": m, "factor": k,

@@ -50,19 +50,20 @@ Chosen by ``benchmarks/jpeg_shrink.py`` (``benchmarks/results/jpeg_shrink.json``
 against a full decode + area resize, in 8-bit levels, over 256x320, 480x640 and 720x1280
 JPEGs (quality 90, natural-image spectrum, edges, fine stripes) to 84, 128 and 224 px:
 
-=========  ==========  =========  ========================  ===================
+=========  ==========  =========  ========================  ====================
 margin     mean error  p99 error  480x640 -> 84 (mean/p99)  speed vs full decode
-=========  ==========  =========  ========================  ===================
-1          2.73        46         3.90 / 43  (1/4 scale)    1.78x
-1.5        1.02        26         1.16 / 14  (1/2 scale)    1.46x
-2          0.38        22         1.16 / 14  (1/2 scale)    1.31x
-=========  ==========  =========  ========================  ===================
+=========  ==========  =========  ========================  ====================
+1          2.95        44         3.63 / 40  (1/4 scale)    1.88x (2.36x)
+1.5        1.13        26         1.14 / 13  (1/2 scale)    1.60x (1.69x)
+2          0.41        22         1.14 / 13  (1/2 scale)    1.27x (1.69x)
+=========  ==========  =========  ========================  ====================
 
-JPEG q90 itself leaves 2.46 (mean) against the uncompressed image, 0.99 at 480x640 -> 84: at
-margin 1 the shrink adds about four times JPEG's own error at the most common setting; 1.5
-brings it to JPEG's level and keeps most of the speed; 2 falls back to a full decode more
-often (RT-1's 256x320 -> 84, 480x640 -> 128). Speeds: mean over the cases, one thread, on a
-loaded 2-core machine (noisy)."""
+JPEG q90 itself leaves 2.83 (mean over the cases) against the uncompressed image, 1.14 at
+480x640 -> 84: at margin 1 the shrink adds three times JPEG's own error at the most common
+setting; 1.5 brings it to JPEG's level and keeps most of the speed; 2 falls back to a full
+decode more often (RT-1's 256x320 -> 84, 480x640 -> 128). Speeds: mean over the cases (in
+brackets: 480x640 -> 84), one thread, best of 40 interleaved rounds on a loaded 2-core
+machine."""
 
 
 def jpeg_shrink(shape: tuple[int, ...], size: tuple[int, int]) -> int:

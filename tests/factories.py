@@ -23,6 +23,22 @@ def textured_image(h: int, w: int, seed: int = 0) -> np.ndarray:
     return (img * 255).astype(np.uint8)
 
 
+def natural_image(h: int, w: int, seed: int = 0) -> np.ndarray:
+    """RGB with the 1/f amplitude spectrum of natural images (texture at every scale)."""
+    rng = np.random.default_rng(seed)
+    fy, fx = np.fft.fftfreq(h)[:, None], np.fft.rfftfreq(w)[None, :]
+    f = np.sqrt(fx**2 + fy**2)
+    f[0, 0] = 1
+    chans = []
+    for _ in range(3):
+        spec = (rng.normal(size=f.shape) + 1j * rng.normal(size=f.shape)) / f
+        spec[0, 0] = 0
+        chans.append(np.fft.irfft2(spec, s=(h, w)))
+    img = np.stack(chans, -1)
+    img = (img - img.mean((0, 1))) / img.std()
+    return np.clip(128 + 50 * img, 0, 255).astype(np.uint8)
+
+
 def make_spec(
     name: str = "ds",
     cameras: tuple[str, ...] = ("agentview",),

@@ -1,5 +1,6 @@
-"""Readers that turn one source format into store episodes (one module per source), and the
-file identities their source ids are built from."""
+"""Readers that turn one source format into store episodes (one module per source: rosbag,
+video, oxe, robosuite, lerobot), the one driver that appends what they read to a store
+(:mod:`lpsdata.sources.ingest`), and the file identities their source ids are built from."""
 
 from __future__ import annotations
 

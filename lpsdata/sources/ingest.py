@@ -280,13 +280,8 @@ def ingest(
                     items.close()  # a reader's generator releases what it holds
                 if reading.close is not None:
                     reading.close()
-            report.files_ok.append(str(u))
+            _add_unit(report, str(u), reading)
             bar.update(not episode_bar)
-            report.notes += [f"{Path(str(u)).name}: {n}" for n in reading.notes] if unit == "file" else reading.notes
-            report.worst_skew_s = max(report.worst_skew_s, reading.worst_skew_s)
-            report.decoded += reading.decoded
-            for why, n in reading.dropped.items():
-                report.dropped[why] = report.dropped.get(why, 0) + n
         if appender is not None:
             appender.close()
             appender.raise_error()
@@ -300,21 +295,7 @@ def ingest(
             store.close()
     report.episodes_existing += present
     report.seconds = time.perf_counter() - t0
-    if not report.files_ok:
-        if len(report.skipped) == 1:
-            f, why = report.skipped[0]
-            raise LpsError(f"{f}: {why}")
-        raise LpsError(
-            f"none of {len(report.skipped)} files could be ingested: "
-            + "; ".join(f"{Path(f).name}: {why}" for f, why in report.skipped)
-        )
-    if report.skipped and not skip_bad:
-        raise LpsError(
-            f"{len(report.skipped)} of {len(units)} {unit}(s) could not be ingested: "
-            + "; ".join(f"{f}: {why}" for f, why in report.skipped)
-            + f" (the {len(report.files_ok)} other {unit}(s) were ingested, {report.episodes_added} episode(s) added;"
-            f" fix or remove the bad {unit}(s) and re-run, or pass --skip-bad to skip them)"
-        )
+    _raise_for_skipped(report, len(units), skip_bad)
     return report
 
 
@@ -347,6 +328,37 @@ def ingest_files(
         return reading
 
     return ingest(store_path, dataset, files, read, skip_bad=skip_bad, progress=progress)
+
+
+def _add_unit(report: IngestReport, name: str, reading: Reading) -> None:
+    """Count a unit that was read into the report (its notes named by its file for files)."""
+    report.files_ok.append(name)
+    report.notes += [f"{Path(name).name}: {n}" for n in reading.notes] if report.unit == "file" else reading.notes
+    report.worst_skew_s = max(report.worst_skew_s, reading.worst_skew_s)
+    report.decoded += reading.decoded
+    for why, n in reading.dropped.items():
+        report.dropped[why] = report.dropped.get(why, 0) + n
+
+
+def _raise_for_skipped(report: IngestReport, units: int, skip_bad: bool) -> None:
+    """The error of an ingest that skipped units: none read (nothing was written), or some did
+    and ``skip_bad`` does not accept the others."""
+    unit = report.unit
+    if not report.files_ok:
+        if len(report.skipped) == 1:
+            f, why = report.skipped[0]
+            raise LpsError(f"{f}: {why}")
+        raise LpsError(
+            f"none of {len(report.skipped)} files could be ingested: "
+            + "; ".join(f"{Path(f).name}: {why}" for f, why in report.skipped)
+        )
+    if report.skipped and not skip_bad:
+        raise LpsError(
+            f"{len(report.skipped)} of {units} {unit}(s) could not be ingested: "
+            + "; ".join(f"{f}: {why}" for f, why in report.skipped)
+            + f" (the {len(report.files_ok)} other {unit}(s) were ingested, {report.episodes_added} episode(s) added;"
+            f" fix or remove the bad {unit}(s) and re-run, or pass --skip-bad to skip them)"
+        )
 
 
 def _check_spec(have: DatasetSpec | None, new: DatasetSpec, dataset: str, first: bool) -> None:

@@ -34,7 +34,7 @@ from __future__ import annotations
 import json
 import re
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -505,37 +505,30 @@ def read_robomimic(path: Path, name: str, info: dict[str, Any], cameras: Sequenc
         f.close()
         raise
     sparse = not bool(kw.get("reward_shaping", False))
-    digest = content_digest(path)
 
-    def episodes() -> Iterator[Episode | str]:
-        for d in demos:
-            sid = f"robomimic:{digest}:{d}"
-            if sid in stored:
-                yield sid
-                continue
-            g = f["data"][d]
-            obs = g["obs"]
-            images = {}
-            for c in cams:
-                x = obs[f"{c}_image"][:]
-                x = x[:, ::-1] if flip else x
-                images[c] = resize_frames(np.ascontiguousarray(x), size)
-            rewards = np.asarray(g["rewards"][:], np.float32)
-            dones = np.asarray(g["dones"][:]).astype(bool)
-            success = bool(rewards[-1] >= 1.0) if sparse else bool(dones[-1])
-            terminal = np.zeros(len(rewards), bool)
-            terminal[-1] = success
-            proprio = None
-            if has_proprio:
-                proprio = np.concatenate([obs[k][:] for k in _arm_keys(arms)], axis=1).astype(np.float32)
-            yield Episode(
-                source_id=sid, images=images, action=np.asarray(g["actions"][:], np.float32),
-                reward=rewards, is_terminal=terminal, proprio=proprio,
-                extras={"state": np.asarray(g["states"][:], np.float64)} if has_state else {},
-                success=success, info={"file": str(path), "demo": d},
-            )
+    def load(sid: str, d: str, g: Any) -> Episode:
+        obs = g["obs"]
+        images = {}
+        for c in cams:
+            x = obs[f"{c}_image"][:]
+            x = x[:, ::-1] if flip else x
+            images[c] = resize_frames(np.ascontiguousarray(x), size)
+        rewards = np.asarray(g["rewards"][:], np.float32)
+        dones = np.asarray(g["dones"][:]).astype(bool)
+        success = bool(rewards[-1] >= 1.0) if sparse else bool(dones[-1])
+        terminal = np.zeros(len(rewards), bool)
+        terminal[-1] = success
+        proprio = None
+        if has_proprio:
+            proprio = np.concatenate([obs[k][:] for k in _arm_keys(arms)], axis=1).astype(np.float32)
+        return Episode(
+            source_id=sid, images=images, action=np.asarray(g["actions"][:], np.float32),
+            reward=rewards, is_terminal=terminal, proprio=proprio,
+            extras={"state": np.asarray(g["states"][:], np.float64)} if has_state else {},
+            success=success, info={"file": str(path), "demo": d},
+        )
 
-    return Reading(spec, episodes(), close=f.close)
+    return Reading(spec, _demo_episodes(f, path, "robomimic", demos, stored, load), close=f.close)
 
 
 def read_demo_hdf5(path: Path, name: str, info: dict[str, Any], cameras: Sequence[str] | None,
@@ -577,29 +570,33 @@ def read_demo_hdf5(path: Path, name: str, info: dict[str, Any], cameras: Sequenc
             env.close()
         f.close()
         raise
-    digest = content_digest(path)
+    loaded_xml = None
 
-    def episodes() -> Iterator[Episode | str]:
-        loaded_xml = None
-        for d in demos:
-            sid = f"robosuite-demo:{digest}:{d}"
-            if sid in stored:
-                yield sid
-                continue
-            g = f["data"][d]
-            xml = g.attrs.get("model_file") if use_model_file else None
-            if xml is not None:
-                xml = xml.decode() if isinstance(xml, bytes) else str(xml)
-                if xml != loaded_xml:
-                    env.load_model_xml(xml)  # the recorded model: object sizes, visual placements
-                    loaded_xml = xml
-            yield _replay_demo(env, g, cams, sid, {"file": str(path), "demo": d}, reset=xml is None)
+    def load(sid: str, d: str, g: Any) -> Episode:
+        nonlocal loaded_xml
+        xml = g.attrs.get("model_file") if use_model_file else None
+        if xml is not None:
+            xml = xml.decode() if isinstance(xml, bytes) else str(xml)
+            if xml != loaded_xml:
+                env.load_model_xml(xml)  # the recorded model: object sizes, visual placements
+                loaded_xml = xml
+        return _replay_demo(env, g, cams, sid, {"file": str(path), "demo": d}, reset=xml is None)
 
     def close() -> None:
         env.close()
         f.close()
 
-    return Reading(spec, episodes(), close=close)
+    return Reading(spec, _demo_episodes(f, path, "robosuite-demo", demos, stored, load), close=close)
+
+
+def _demo_episodes(f: Any, path: Path, kind: str, demos: list[str], stored: frozenset[str],
+                   load: Callable[[str, str, Any], Episode]) -> Iterator[Episode | str]:
+    """Each demo of an HDF5 file as ``load(source id, demo key, group)``, or as its source id
+    ``<kind>:<file digest>:<demo>`` when the store holds it (not read)."""
+    digest = content_digest(path)
+    for d in demos:
+        sid = f"{kind}:{digest}:{d}"
+        yield sid if sid in stored else load(sid, d, f["data"][d])
 
 
 def _replay_demo(env: Any, g: Any, cams: list[str], sid: str, info: dict, reset: bool = True) -> Episode:

@@ -36,7 +36,7 @@ from lpsdata.flow import (
 )
 from lpsdata.loader import MixtureEntry, WindowDataset
 from lpsdata.store import Store
-from tests.factories import make_episode, make_spec, make_store
+from tests.factories import make_episode, make_spec, make_store, natural_image
 
 ROOT = Path(__file__).resolve().parents[2]
 # tvl1 joins wherever OpenCV's contrib module is installed (elsewhere test_method_errors checks
@@ -44,22 +44,6 @@ ROOT = Path(__file__).resolve().parents[2]
 FAST_METHODS = ["dis-ultrafast", "dis-fast", "dis-medium", "dis-fine", "farneback"] + (
     ["tvl1"] if METHODS["tvl1"].available() is None else []
 )
-
-
-def natural_image(h: int, w: int, seed: int = 0) -> np.ndarray:
-    """RGB with the 1/f amplitude spectrum of natural images (texture at every scale)."""
-    rng = np.random.default_rng(seed)
-    fy, fx = np.fft.fftfreq(h)[:, None], np.fft.rfftfreq(w)[None, :]
-    f = np.sqrt(fx**2 + fy**2)
-    f[0, 0] = 1
-    chans = []
-    for _ in range(3):
-        spec = (rng.normal(size=f.shape) + 1j * rng.normal(size=f.shape)) / f
-        spec[0, 0] = 0
-        chans.append(np.fft.irfft2(spec, s=(h, w)))
-    img = np.stack(chans, -1)
-    img = (img - img.mean((0, 1))) / img.std()
-    return np.clip(128 + 50 * img, 0, 255).astype(np.uint8)
 
 
 def moved_pair(size: int, affine: np.ndarray, seed: int = 0, pad: int = 24):
