@@ -52,6 +52,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import av
+import cv2
 import numpy as np
 import polars as pl
 
@@ -246,8 +248,6 @@ def _column_array(df: pl.DataFrame, key: str, shape: Sequence[int], where: str) 
 
 def _decode_image_column(df: pl.DataFrame, key: str, where: str) -> np.ndarray:
     """An ``image`` feature (PNG/JPEG bytes in a struct column) as (N, H, W, 3) uint8 RGB."""
-    import cv2
-
     out = []
     for i, v in enumerate(df[key].to_list()):
         data = v.get("bytes") if isinstance(v, dict) else v
@@ -264,8 +264,6 @@ def decode_video_range(path: Path, times: np.ndarray, fps: float) -> tuple[np.nd
     """The frames of the video at ``path`` nearest to ``times`` (seconds), decoded with PyAV
     from the keyframe before ``times[0]``. Returns ``(frames (T, H, W, 3) uint8 RGB, worst
     skew in s)``; a time with no frame within half a frame period is an error."""
-    import av
-
     if not path.is_file():
         raise LpsError(f"{path}: video file missing")
     half = 0.5 / fps

@@ -38,6 +38,8 @@ from typing import Any
 import cv2
 import numpy as np
 
+# tensorflow_datasets (the metadata reader) is imported where it is used: it takes seconds to
+# import, which only an OXE ingest should pay (lpsdata.sources.oxe is imported for its layouts too)
 from lpsdata.errors import LpsError
 from lpsdata.imaging import imdecode, jpeg_shrink, resize_frames
 from lpsdata.schema import (
@@ -462,7 +464,7 @@ class Decoder:
     _shrink: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        import tensorflow_datasets as tfds  # noqa: PLC0415  (optional: the metadata reader)
+        import tensorflow_datasets as tfds  # noqa: PLC0415
 
         skip: dict[str, Any] = {}
         for key, feat in self.source.step_features.items():

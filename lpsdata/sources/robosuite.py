@@ -38,6 +38,7 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
+import h5py
 import numpy as np
 from tqdm import tqdm
 
@@ -59,6 +60,7 @@ from lpsdata.sim import (
     action_names,
     check_task_robot,
     episode_seed,
+    import_robosuite,
     make_env,
     num_arms,
     proprio_names,
@@ -74,9 +76,7 @@ CONTROLLER_FROM_FILE = "BASIC/OSC_POSE"
 
 
 def _versions() -> dict[str, str]:
-    import mujoco
-
-    from lpsdata.sim import import_robosuite
+    import mujoco  # noqa: PLC0415  (after lpsdata.sim chose the GL backend: mujoco fixes it at import)
 
     robosuite = import_robosuite()
     return {"robosuite": robosuite.__version__, "mujoco": mujoco.__version__}
@@ -258,8 +258,6 @@ def replay_actions(env: Any, state0: np.ndarray, actions: np.ndarray, seed: int 
 
 
 def _open_h5(path: Path):
-    import h5py
-
     if not path.exists():
         raise LpsError(f"{path}: no such file")
     try:

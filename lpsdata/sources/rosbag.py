@@ -32,6 +32,10 @@ from typing import Any
 
 import cv2
 import numpy as np
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_typestore
 from tqdm import tqdm
 
 from lpsdata.errors import LpsError
@@ -126,9 +130,6 @@ class BagReader:
 
     # rosbags: ROS1, ROS2 directories, ros2-profile mcap files
     def _open_rosbags(self) -> None:
-        from rosbags.highlevel import AnyReader
-        from rosbags.typesys import Stores, get_typestore
-
         try:
             # ROS2 bags recorded before Iron carry no message definitions: standard types then come
             # from the Humble type store (sensor_msgs, geometry_msgs, std_msgs)
@@ -147,9 +148,6 @@ class BagReader:
 
     # mcap library: bare mcap files from other tools
     def _open_mcap(self) -> None:
-        from mcap.reader import make_reader
-        from mcap_ros2.decoder import DecoderFactory
-
         try:
             f = open(self.path, "rb")
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
