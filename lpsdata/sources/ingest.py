@@ -19,8 +19,9 @@ iterator of episodes. :func:`ingest` does the rest:
    single unit); when some did, the good ones are kept and :class:`LpsError` names the bad ones,
    unless ``skip_bad`` accepts them (the report lists them).
 
-Also here: the threads that readers decode with (:func:`map_ordered`, :func:`default_workers`)
-and the defaults a later ingest into an existing dataset inherits (:func:`existing_spec`).
+Also here: the threads that readers decode with (:func:`map_ordered`, :func:`default_workers`),
+and :func:`ingest_files` for recordings resampled to a rate (bags, videos), whose size and rate
+a later ingest into an existing dataset inherits.
 """
 
 from __future__ import annotations
