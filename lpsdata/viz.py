@@ -144,26 +144,26 @@ def pad_to(img: np.ndarray, h: int, w: int, value: int = 255) -> np.ndarray:
     return out
 
 
-def hstack(images: Sequence[np.ndarray], gap: int = 4, value: int = 255) -> np.ndarray:
-    """Images side by side, top-aligned, separated by ``gap`` pixels."""
-    h = max(i.shape[0] for i in images)
+def _stack(images: Sequence[np.ndarray], axis: int, gap: int, value: int) -> np.ndarray:
+    """Images along ``axis`` (1: side by side, top-aligned; 0: one above the other,
+    left-aligned), padded to the largest extent across it, ``gap`` pixels apart."""
+    across = max(i.shape[1 - axis] for i in images)
     parts = []
     for k, im in enumerate(images):
         if k:
-            parts.append(np.full((h, gap, 3), value, np.uint8))
-        parts.append(pad_to(im, h, im.shape[1], value))
-    return np.concatenate(parts, 1)
+            parts.append(np.full((gap, across, 3) if axis == 0 else (across, gap, 3), value, np.uint8))
+        parts.append(pad_to(im, *((im.shape[0], across) if axis == 0 else (across, im.shape[1])), value))
+    return np.concatenate(parts, axis)
+
+
+def hstack(images: Sequence[np.ndarray], gap: int = 4, value: int = 255) -> np.ndarray:
+    """Images side by side, top-aligned, separated by ``gap`` pixels."""
+    return _stack(images, 1, gap, value)
 
 
 def vstack(images: Sequence[np.ndarray], gap: int = 4, value: int = 255) -> np.ndarray:
     """Images one above the other, left-aligned, separated by ``gap`` pixels."""
-    w = max(i.shape[1] for i in images)
-    parts = []
-    for k, im in enumerate(images):
-        if k:
-            parts.append(np.full((gap, w, 3), value, np.uint8))
-        parts.append(pad_to(im, im.shape[0], w, value))
-    return np.concatenate(parts, 0)
+    return _stack(images, 0, gap, value)
 
 
 def title_bar(text: str, width: int, scale: float = 0.4) -> np.ndarray:
