@@ -8,7 +8,8 @@ the command line). The resolved config is what every stage writes to ``config.js
 its first step.
 
 Each stage owns its section's dataclass (``lpstrain/<stage>/config.py``) and its presets;
-this module holds the top level and the machinery.
+this module holds the top level, the manifest's resolution and what identifies a run. The
+generic dict/override-to-dataclass machinery is :mod:`lpstrain.typed_config`.
 """
 
 from __future__ import annotations
@@ -16,18 +17,17 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal, Union, get_args, get_origin
+from typing import Any, Literal
 
 import yaml
 
 from lpsdata.errors import LpsError
 from lpstrain.policy.config import PolicyConfig
 from lpstrain.policy.config import PRESETS as POLICY_PRESETS
-from lpstrain.ranges import FieldError, dir_name, non_negative, path_text, path_values, positive
+from lpstrain.ranges import dir_name, non_negative, path_text, path_values, positive
+from lpstrain.typed_config import deep_update, from_dict, parse_overrides
 from lpstrain.value.config import PRESETS as VALUE_PRESETS
 from lpstrain.value.config import EvalConfig, ValueConfig
 from lpstrain.world_model.config import PRESETS as WM_PRESETS
@@ -224,7 +224,7 @@ def preset_values(preset: str) -> dict[str, Any]:
         raise LpsError(f"unknown preset {preset!r} (valid: {', '.join(PRESET_NAMES)})")
     out: dict[str, Any] = {}
     for presets in (WM_PRESETS, POLICY_PRESETS, VALUE_PRESETS):
-        _deep_update(out, presets.get(preset, {}))
+        deep_update(out, presets.get(preset, {}))
     return out
 
 
@@ -258,144 +258,8 @@ def load_config(manifest: str | Path | None = None, overrides: list[str] | None 
     from_dict(ExperimentConfig, cli, "command line")
     merged: dict[str, Any] = {}
     for layer in (base, data, cli):
-        _deep_update(merged, copy.deepcopy(layer))  # never alias a layer (presets are module-level)
+        deep_update(merged, copy.deepcopy(layer))  # never alias a layer (presets are module-level)
     return from_dict(ExperimentConfig, merged, where)
-
-
-def parse_overrides(args: list[str]) -> dict[str, Any]:
-    """``["a.b=1", "c=x,y"]`` -> ``{"a": {"b": 1}, "c": "x,y"}``; values parsed as YAML scalars."""
-    out: dict[str, Any] = {}
-    for arg in args:
-        if "=" not in arg:
-            raise LpsError(f"command line: expected key=value, got {arg!r}")
-        key, raw = arg.split("=", 1)
-        key = key.strip()
-        if not key or any(not p for p in key.split(".")):
-            raise LpsError(f"command line: bad key in {arg!r}")
-        try:
-            value = yaml.safe_load(raw) if raw.strip() else ""
-        except yaml.YAMLError:
-            value = raw
-        if isinstance(value, (dict,)) and not raw.strip().startswith("{"):
-            value = raw
-        node = out
-        parts = key.split(".")
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-            if not isinstance(node, dict):
-                raise LpsError(f"command line: {key!r} sets a field inside a value")
-        node[parts[-1]] = value
-    return out
-
-
-def _deep_update(dst: dict[str, Any], src: dict[str, Any]) -> dict[str, Any]:
-    for k, v in src.items():
-        if isinstance(v, dict) and isinstance(dst.get(k), dict):
-            _deep_update(dst[k], v)
-        else:
-            dst[k] = v
-    return dst
-
-
-def from_dict(cls: type, data: Any, where: str, prefix: str = "") -> Any:
-    """Build dataclass ``cls`` from a dict, checking every key and type."""
-    if isinstance(data, cls):
-        return data
-    if not isinstance(data, dict):
-        raise LpsError(f"{where}: {prefix or 'manifest'}: expected a mapping, got {_show(data)}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    kwargs = {}
-    for key, value in data.items():
-        full = f"{prefix}{key}"
-        if key not in fields:
-            valid = ", ".join(sorted(fields))
-            raise LpsError(f"{where}: unknown key {full!r} (valid keys here: {valid})")
-        kwargs[key] = _coerce(hints[key], value, where, full)
-    missing = [
-        n for n, f in fields.items()
-        if n not in kwargs and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-    ]
-    if missing:
-        raise LpsError(f"{where}: missing key {prefix}{missing[0]!r}")
-    try:
-        return cls(**kwargs)  # each section's __post_init__ checks its ranges
-    except FieldError as e:
-        raise LpsError(f"{where}: {prefix}{e.field}: {e.message}") from None
-
-
-def _show(v: Any) -> str:
-    return f"{type(v).__name__} {v!r}"
-
-
-def _coerce(tp: Any, value: Any, where: str, key: str) -> Any:
-    origin = get_origin(tp)
-    args = get_args(tp)
-    if tp is Any:
-        return value
-    if origin in (Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for a in args:
-            if a is type(None):
-                continue
-            try:
-                return _coerce(a, value, where, key)
-            except LpsError as e:
-                errors.append(str(e))
-        raise LpsError(errors[0] if len(errors) == 1 else f"{where}: {key}: {_show(value)} matches none of {tp}")
-    if origin is Literal:
-        if value in args:
-            return value
-        raise LpsError(f"{where}: {key}: expected one of {list(args)}, got {value!r}")
-    if dataclasses.is_dataclass(tp):
-        return from_dict(tp, value, where, prefix=key + ".")
-    if origin in (list, tuple):
-        if isinstance(value, str):  # comma lists from the command line: methods=bc,lps
-            value = [yaml.safe_load(v) if v.strip() else v for v in value.split(",")] if value else []
-        elif isinstance(value, (int, float)) and origin is list:  # seeds=5: a list of one
-            value = [value]
-        if not isinstance(value, (list, tuple)):
-            raise LpsError(f"{where}: {key}: expected a list, got {_show(value)}")
-        if origin is tuple and args and args[-1] is not Ellipsis:
-            if len(args) != len(value):
-                raise LpsError(f"{where}: {key}: expected {len(args)} values, got {len(value)}")
-            return tuple(_coerce(a, v, where, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
-        inner = args[0] if args else Any
-        items = [_coerce(inner, v, where, f"{key}[{i}]") for i, v in enumerate(value)]
-        return tuple(items) if origin is tuple else items
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise LpsError(f"{where}: {key}: expected a mapping, got {_show(value)}")
-        vt = args[1] if args else Any
-        return {str(k): _coerce(vt, v, where, f"{key}.{k}") for k, v in value.items()}
-    if tp is bool:
-        if isinstance(value, bool):
-            return value
-        raise LpsError(f"{where}: {key}: expected true/false, got {_show(value)}")
-    if tp is int:
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
-        raise LpsError(f"{where}: {key}: expected an integer, got {_show(value)}")
-    if tp is float:
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
-        if isinstance(value, str):
-            try:
-                return float(value)  # YAML 1.1 reads 1e-3 as a string
-            except ValueError:
-                pass
-        raise LpsError(f"{where}: {key}: expected a number, got {_show(value)}")
-    if tp is str:
-        if isinstance(value, str):
-            return value
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return str(value)
-        raise LpsError(f"{where}: {key}: expected a string, got {_show(value)}")
-    raise LpsError(f"{where}: {key}: unsupported field type {tp}")
 
 
 def save_config(cfg: ExperimentConfig, path: str | Path) -> None:

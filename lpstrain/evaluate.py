@@ -38,6 +38,13 @@ import numpy as np
 import torch
 
 from lpsdata.errors import LpsError
+from lpsdata.sim import EVAL_HORIZON, make_env_from_dataset
+from lpstrain.data import target_spec
+from lpstrain.policy.rollout import rollout_policy
+from lpstrain.report import write_results
+from lpstrain.runs import find_checkpoint, resolve_device, seed_everything
+from lpstrain.significance import steps_to_success
+from lpstrain.steering import Steering
 from lpstrain.training import load_checkpoint, require_done, value_run_name
 
 SPLIT_SEED_BASE = {"dev": 2_000_000, "test": 3_000_000}
@@ -59,9 +66,6 @@ def split_base_seed(split: str, seed: int) -> int:
 
 def eval_horizon(cfg) -> int:
     """``eval.max_steps``, or the target task's standard horizon (:data:`lpsdata.sim.EVAL_HORIZON`)."""
-    from lpsdata.sim import EVAL_HORIZON
-    from lpstrain.data import target_spec
-
     if cfg.eval.max_steps is not None:
         if cfg.eval.max_steps < 1:
             raise LpsError(f"eval.max_steps must be >= 1, got {cfg.eval.max_steps}")
@@ -89,7 +93,6 @@ def steering_planner(method: str, cfg, policy, device):
     """(planner, observer, reset) of a steering method for :func:`rollout_policy`."""
     if method not in METHODS or method == "bc":
         raise LpsError(f"unknown steering method {method!r} (valid: {', '.join(METHODS[1:])})")
-    from lpstrain.steering import Steering
 
     loaded_wm = load_checkpoint(require_done(cfg, "finetune"), "world_model", device)
     loaded_value = load_checkpoint(require_done(cfg, value_run_name(method)), "value", device)
@@ -118,8 +121,6 @@ def job_key(cfg, method: str) -> dict[str, Any]:
     the checkpoints it loads (path, size and modification time of their weights)."""
     import dataclasses
 
-    from lpstrain.runs import find_checkpoint
-
     skip = {"methods", "seeds", "workers"} | (STEERING_SETTINGS if method == "bc" else set())
     settings = {k: v for k, v in dataclasses.asdict(cfg.eval).items() if k not in skip}
     stages = ["policy"] if method == "bc" else ["policy", "finetune", value_run_name(method)]
@@ -135,11 +136,6 @@ def job_key(cfg, method: str) -> dict[str, Any]:
 def run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int | None = None,
             threads: int | None = None) -> dict[str, Any]:
     """The episodes of one method at one evaluation seed, in a simulator of its own."""
-    from lpsdata.sim import make_env_from_dataset
-    from lpstrain.data import target_spec
-    from lpstrain.policy.rollout import rollout_policy
-    from lpstrain.runs import resolve_device, seed_everything
-
     if threads:
         torch.set_num_threads(threads)
     ec = cfg.eval
@@ -173,10 +169,6 @@ def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> di
     import os
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from multiprocessing import get_context
-
-    from lpstrain.data import target_spec
-    from lpstrain.report import write_results
-    from lpstrain.significance import steps_to_success
 
     cfg = resolve_eval(cfg, default_split)
     ec = cfg.eval

@@ -27,6 +27,10 @@ from typing import Any
 
 from lpsdata.errors import LpsError
 from lpstrain.config import ExperimentConfig, GridVariant, load_config
+from lpstrain.evaluate import evaluate
+from lpstrain.recipe import build_store
+from lpstrain.report import write_experiment
+from lpstrain.stages import stage_function
 from lpstrain.training import value_run_name
 
 STEERING = ("lps", "vanilla", "bootstrap")
@@ -98,9 +102,6 @@ def grid_runs(manifest: str | Path, overrides: list[str] | None = None) -> list[
 
 def train_and_evaluate(run: SeedRun) -> dict[str, Any]:
     """The stages of one (variant, training seed) in order, then its test evaluation."""
-    from lpstrain.evaluate import evaluate
-    from lpstrain.stages import stage_function
-
     cfg = run.cfg
     for stage in stages_for(cfg.eval.methods, cfg.finetune.from_pretrained):
         if stage == "pretrain":
@@ -116,9 +117,6 @@ def train_and_evaluate(run: SeedRun) -> dict[str, Any]:
 def run_experiment(manifest: str | Path, overrides: list[str] | None = None, log=print) -> Path:
     """Build the store (its recipe), train and evaluate every (variant, training seed) of the
     grid, write the table to ``<runs_dir>/<name>/experiment/``; returns that directory."""
-    from lpstrain.recipe import build_store
-    from lpstrain.report import write_experiment
-
     overrides = list(overrides or [])
     base = load_config(manifest, overrides)
     runs = grid_runs(manifest, overrides)  # every variant resolves before anything runs

@@ -15,6 +15,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lpsdata.errors import LpsError
+from lpsdata.flow import compute_flow
+from lpsdata.sources.robosuite import collect_robosuite
+from lpsdata.stats import compute_stats
+from lpsdata.store import Store
+from lpstrain.config import load_config
+from lpstrain.evaluate import evaluate
+from lpstrain.stages import run_stage
 
 MANIFEST = Path(__file__).resolve().parents[1] / "manifests" / "quickstart.yaml"
 
@@ -35,14 +42,6 @@ def run_quickstart(out: str | Path = "runs/quickstart", overrides: list[str] | N
                    data: QuickstartData | None = None, log=print, manifest: str | Path = MANIFEST) -> Path:
     """Run the chain; returns the evaluation directory. ``manifest`` defaults to the shipped
     ``manifests/quickstart.yaml`` (its data section must name the collected datasets)."""
-    from lpsdata.flow import compute_flow
-    from lpsdata.sources.robosuite import collect_robosuite
-    from lpsdata.stats import compute_stats
-    from lpsdata.store import Store
-    from lpstrain.config import load_config
-    from lpstrain.evaluate import evaluate
-    from lpstrain.stages import run_stage
-
     manifest = Path(manifest)
     if not manifest.is_file():
         raise LpsError(f"{manifest}: the quickstart manifest is missing from this installation")

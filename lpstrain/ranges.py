@@ -2,7 +2,7 @@
 
 Each section's dataclass states the ranges of its numeric fields in ``__post_init__`` with these
 helpers. A value out of range raises :class:`FieldError` naming the field;
-:func:`lpstrain.config.from_dict` prefixes it with the section and with the manifest (or the
+:func:`lpstrain.typed_config.from_dict` prefixes it with the section and with the manifest (or the
 command line) the value came from, so ``policy.steps=0`` fails when the config is loaded, before
 anything is trained or written.
 """

@@ -16,12 +16,14 @@ from pathlib import Path
 from typing import Any
 
 from lpsdata.errors import LpsError
+from lpsdata.flow import compute_flow
+from lpsdata.sources.robosuite import collect_robosuite, default_dataset_name, ingest_robosuite
+from lpsdata.stats import compute_stats
+from lpsdata.store import Store
 
 
 def stored_collection(store: Path, dataset: str, task: str, robot: str, seed: int) -> int:
     """Episodes of collection seed ``seed`` already in ``dataset`` (0 without a store or dataset)."""
-    from lpsdata.store import Store
-
     if not (store / "zarr.json").is_file():
         return 0
     with Store.open(store) as s:
@@ -33,11 +35,6 @@ def stored_collection(store: Path, dataset: str, task: str, robot: str, seed: in
 
 def build_store(cfg, log: Callable[[str], None] = print, progress: bool = True) -> dict[str, Any]:
     """Run ``cfg.store_recipe`` against ``cfg.store``. Returns what each step did."""
-    from lpsdata.flow import compute_flow
-    from lpsdata.sources.robosuite import collect_robosuite, default_dataset_name, ingest_robosuite
-    from lpsdata.stats import compute_stats
-    from lpsdata.store import Store
-
     recipe = cfg.store_recipe
     if recipe is None:
         raise LpsError(f"{cfg.name}: the manifest has no store_recipe")

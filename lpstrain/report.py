@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 
 from lpsdata.errors import LpsError
+from lpstrain.policy.select import read_selection
+from lpstrain.significance import mcnemar_exact, mean_std, paired_bootstrap, steps_to_success
 from lpstrain.training import value_run_name
 
 LABELS = {"bc": "BC (Diffusion Policy)", "lps": "LPS", "vanilla": "LPS, vanilla value", "bootstrap": "LPS, bootstrap value"}
@@ -129,8 +131,6 @@ def final_metrics(run_dir: Path, keys: tuple[str, ...] = VALUE_DIAGNOSTICS) -> d
 def paired_against(rows_eps: dict[tuple, tuple[bool, int]], bc_eps: dict[tuple, tuple[bool, int]], what: str) -> dict[str, Any]:
     """Paired bootstrap interval and McNemar's p of a method against BC on their common episodes
     (which must be all of each one's)."""
-    from lpstrain.significance import mcnemar_exact, paired_bootstrap
-
     if set(rows_eps) != set(bc_eps):
         raise LpsError(f"{what}: the method and BC were not evaluated on the same episodes "
                        f"({len(set(rows_eps) ^ set(bc_eps))} episodes differ); paired statistics need the same ones")
@@ -147,9 +147,6 @@ def paired_against(rows_eps: dict[tuple, tuple[bool, int]], bc_eps: dict[tuple, 
 
 def experiment_rows(evals: list[tuple[Any, dict[str, Any]]]) -> list[dict[str, Any]]:
     """One row per (variant, method) from ``[(SeedRun, evaluate() result)]``."""
-    from lpstrain.policy.select import read_selection
-    from lpstrain.significance import mean_std, steps_to_success
-
     order: list[tuple[int, str]] = []
     by_row: dict[tuple[int, str], list[tuple[Any, dict[str, Any]]]] = {}
     for run, res in evals:
@@ -272,8 +269,6 @@ def plot_experiment(rows: list[dict[str, Any]], path: Path, title: str) -> None:
 
 def plot_policy_curves(rows: list[dict[str, Any]], path: Path) -> bool:
     """Every BC row's dev learning curves (one line per training seed) in one figure."""
-    from lpstrain.policy.select import read_selection
-
     curves = []
     for r in rows:
         if r["method"] != "bc":

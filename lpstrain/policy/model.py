@@ -23,6 +23,7 @@ from lpstrain.policy.config import PolicyConfig
 from lpstrain.policy.diffusion import NoiseSchedule, ddim_sample, ddpm_loss
 from lpstrain.policy.encoder import ObsEncoder
 from lpstrain.policy.unet import ConditionalUnet1D
+from lpstrain.typed_config import from_dict
 
 
 def _tensor(x: Any) -> torch.Tensor:
@@ -209,8 +210,6 @@ class DiffusionPolicy(nn.Module):
 def policy_from_meta(meta: dict[str, Any], stats: dict[str, Any]) -> DiffusionPolicy:
     """An untrained policy with the architecture and normalizers a checkpoint's ``meta.json``
     and ``stats.json`` describe; :func:`lpstrain.training.load_checkpoint` loads its weights."""
-    from lpstrain.config import from_dict
-
     cfg = from_dict(PolicyConfig, meta["policy"], "checkpoint meta.json", "policy.")
     pn = Normalizer.from_json(stats["proprio"]) if stats.get("proprio") else None
     policy = DiffusionPolicy(cfg, meta["cameras"], int(meta["action_dim"]), Normalizer.from_json(stats["action"]),

@@ -23,6 +23,7 @@ import torch
 from tqdm import tqdm
 
 from lpsdata.errors import LpsError
+from lpsdata.sim import episode_seed, make_env
 from lpsdata.viz import caption_frame, write_video
 from lpstrain.training import load_checkpoint
 
@@ -138,8 +139,6 @@ def rollout_policy(
     :func:`lpsdata.sim.episode_seed` ``(seed, i)``. Writes mp4s of the first ``videos``
     episodes to ``video_dir`` when given. Returns ``{success_rate, successes, lengths,
     seeds, episodes}``. ``position``: the progress bar's line, for rollouts run side by side."""
-    from lpsdata.sim import episode_seed
-
     if episodes < 1:
         raise LpsError(f"episodes must be >= 1, got {episodes}")
     missing = [c for c in policy.cameras if c not in env.cameras]
@@ -189,8 +188,6 @@ def rollout_run(
     out. Writes the result (with the checkpoint path) as JSON to ``out`` when given. The default
     ``seed`` differs from scripted collection's (0), so that episodes start from other initial
     states than the demos."""
-    from lpsdata.sim import make_env
-
     loaded = load_checkpoint(run_dir, "policy", device)
     policy = loaded.model
     env_settings = loaded.meta.get("env")

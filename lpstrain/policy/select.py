@@ -29,6 +29,11 @@ from typing import Any
 import numpy as np
 
 from lpsdata.errors import LpsError
+from lpsdata.sim import make_env_from_dataset
+from lpstrain.data import target_spec
+from lpstrain.distributed import barrier, init_distributed
+from lpstrain.policy.rollout import rollout_policy
+from lpstrain.runs import resolve_device, seed_everything
 from lpstrain.training import load_checkpoint, require_done
 
 DEV_SEED = 0
@@ -81,11 +86,6 @@ def rollout_checkpoints(cfg, ckpts: list[str], episodes: int, max_steps: int, ba
     ``on_result(i, result)`` is called as checkpoint ``i`` finishes."""
     import torch
 
-    from lpsdata.sim import make_env_from_dataset
-    from lpstrain.data import target_spec
-    from lpstrain.policy.rollout import rollout_policy
-    from lpstrain.runs import resolve_device, seed_everything
-
     if threads:
         torch.set_num_threads(threads)
     device = resolve_device(cfg.device)
@@ -123,9 +123,6 @@ def run_select(cfg) -> Path:
     """Dev learning curve of the finished policy run of ``cfg`` and its selected checkpoint;
     returns the policy run directory. Under torchrun (``stage=all``) rank 0 alone selects (it
     writes the run's ``selection/`` and ``checkpoints/selected``); the other ranks wait for it."""
-    from lpstrain.distributed import barrier, init_distributed
-    from lpstrain.runs import resolve_device
-
     dist = init_distributed(resolve_device(cfg.device))
     run_dir = select_policy(cfg) if dist.is_main else require_done(cfg, "policy")
     barrier(dist)
@@ -137,7 +134,7 @@ def select_policy(cfg) -> Path:
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from multiprocessing import get_context
 
-    from lpstrain.evaluate import eval_horizon, split_base_seed
+    from lpstrain.evaluate import eval_horizon, split_base_seed  # cycle: evaluate -> report -> policy.select
 
     pc = cfg.policy
     run_dir = require_done(cfg, "policy")

@@ -29,7 +29,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from lpsdata.errors import LpsError
 from lpstrain.nets import MLP, ConvDecoder, ConvEncoder, TwoHot, symlog, variance_scaling_
+from lpstrain.typed_config import from_dict
 from lpstrain.world_model.config import WorldModelConfig
 from lpstrain.world_model.rssm import RSSM, State
 
@@ -100,12 +102,8 @@ class WorldModel(nn.Module):
         super().__init__()
         size = cfg.image_size
         if size < 8 or size & (size - 1):
-            from lpsdata.errors import LpsError
-
             raise LpsError(f"world_model.image_size must be a power of two >= 8 (the conv stacks halve it to 4), got {size}")
         if action_dim < 1:
-            from lpsdata.errors import LpsError
-
             raise LpsError(f"the world model needs at least one action dimension, got {action_dim}")
         self.cfg = cfg
         self.action_dim = action_dim
@@ -244,8 +242,6 @@ class WorldModel(nn.Module):
 # ---------------------------------------------------------------------------- checkpoints
 def config_from_meta(meta: dict[str, Any], where: str) -> WorldModelConfig:
     """The architecture a world-model checkpoint's ``meta.json`` (the file ``where``) records."""
-    from lpstrain.config import from_dict
-
     return from_dict(WorldModelConfig, meta["world_model"], where, "world_model.")
 
 

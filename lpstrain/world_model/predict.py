@@ -25,9 +25,13 @@ import torch.nn.functional as F
 
 from lpsdata import viz
 from lpsdata.errors import LpsError
+from lpsdata.flow import read_flow
 from lpsdata.schema import image_key
 from lpsdata.stats import Normalizer
+from lpstrain.config import ExperimentConfig
+from lpstrain.data import target_split
 from lpstrain.training import load_checkpoint
+from lpstrain.typed_config import from_dict
 from lpstrain.world_model.model import WorldModel, to_float_images
 
 
@@ -73,7 +77,6 @@ def _episode_inputs(wm: WorldModel, normalizer: Normalizer | None, checkpoint, d
         return images, normalizer.normalize(a).clamp(-1, 1)
     if wm.flow_encoder is None:
         raise LpsError(f"{checkpoint}: the model has neither an action normalizer nor a flow encoder")
-    from lpsdata.flow import read_flow
 
     flow = torch.from_numpy(read_flow(ds, cam, start, start + length))[None].to(device)
     return images, wm.flow_action(flow)
@@ -144,9 +147,6 @@ def predict_from_run(path: str | Path, out_dir: str | Path | None = None, contex
                      episodes: int | None = None, device: str = "auto", cfg=None, stride: int | None = None) -> dict[str, Any]:
     """``lps wm predict``: load the world model at ``path`` and report on the held-out target
     episodes of its run's config (or of ``cfg``)."""
-    from lpstrain.config import from_dict, ExperimentConfig
-    from lpstrain.data import target_split
-
     loaded = load_checkpoint(path, "world_model", device)
     if cfg is None:
         cfg = from_dict(ExperimentConfig, loaded.config, str(loaded.checkpoint / "config.json"))

@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from lpsdata.errors import LpsError
+from lpsdata.flow import require_flow_done
 from lpsdata.loader import WindowDataset, collate
 from lpsdata.schema import flow_key, image_key
 from lpsdata.stats import Normalizer, get_stats
@@ -88,8 +89,6 @@ def _common(batch: dict[str, Any], cam: str, device: torch.device) -> Batch:
 
 def pretrain_data(cfg) -> StageData:
     """The pretraining mixture: images + flow (``flow``) or per-dataset normalized actions (``eef``)."""
-    from lpsdata.flow import require_flow_done
-
     entries = pretrain_entries(cfg)
     cam = cfg.data.camera
     source = cfg.pretrain.action_source

@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 
 from lpsdata.errors import LpsError
-from lpstrain.config import config_from_json, load_config, parse_overrides, save_config
+from lpstrain.config import config_from_json, load_config, save_config
+from lpstrain.typed_config import parse_overrides
 
 
 def write(tmp_path, text):
