@@ -14,6 +14,11 @@ the options that several commands take, so that each is written one way everywhe
 
 Usage errors (a missing option, a bad value, an unknown command) are one line on stderr and exit
 1, like every other error (:class:`LpsGroup`).
+
+The command modules import the project's libraries inside the commands, not at the top:
+``cli.main`` imports every command module, and ``import lpsdata`` alone pulls numpy (about
+0.5 s on top of the 0.35 s that ``lps --help`` takes), ``lpstrain``'s stages torch (several
+seconds).
 """
 
 from __future__ import annotations
@@ -51,7 +56,7 @@ def user_errors(fn: F) -> F:
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        from lpsdata.errors import LpsError
+        from lpsdata.errors import LpsError  # not at the top: start-up time (module docstring)
 
         try:
             return fn(*args, **kwargs)
@@ -160,7 +165,7 @@ def store_argument() -> Any:
 
 def resolve_store(option: Path | None, positional: Path | None, command: str) -> Path:
     """The store of a command that takes ``--store`` and, deprecated, a positional ``STORE``."""
-    from lpsdata.errors import LpsError
+    from lpsdata.errors import LpsError  # not at the top: start-up time (module docstring)
 
     if positional is not None:
         if option is not None and Path(option) != Path(positional):
@@ -198,12 +203,12 @@ IMAGE_SIZE_METAVAR = "SIZE|HxW"
 
 def parse_image_size(text: str | int, option: str = "--image-size") -> tuple[int, int]:
     """``84`` -> (84, 84); ``96x128`` -> (96, 128) as (H, W)."""
-    from lpsdata.errors import LpsError
+    from lpsdata.errors import LpsError  # not at the top: start-up time (module docstring)
 
     m = re.fullmatch(r"\s*(\d+)\s*(?:[xX]\s*(\d+)\s*)?", str(text))
     if not m or int(m.group(1)) < 1 or (m.group(2) is not None and int(m.group(2)) < 1):
         raise LpsError(f"{option} {text!r}: expected SIZE or HxW (e.g. 84 or 96x128)")
-    from lpsdata.schema import check_image_size
+    from lpsdata.schema import check_image_size  # not at the top: start-up time (module docstring)
 
     h = int(m.group(1))
     return check_image_size((h, int(m.group(2)) if m.group(2) else h), option)
@@ -216,7 +221,7 @@ def image_size_option(default: str | None, help: str) -> Any:
 
 def square_size(size: tuple[int, int], command: str) -> int:
     """The side of a square ``size``; an error for commands that store square images only."""
-    from lpsdata.errors import LpsError
+    from lpsdata.errors import LpsError  # not at the top: start-up time (module docstring)
 
     if size[0] != size[1]:
         raise LpsError(f"lps {command}: --image-size {size[0]}x{size[1]}: this command stores square images; give one size")
@@ -235,7 +240,7 @@ def cameras_option(help: str, name: str = "--cameras") -> Any:
 def parse_cameras(values: str | Sequence[str] | None, option: str = "--cameras") -> list[str] | None:
     """Comma lists and repeated values -> one list of names in order (None when none given);
     an error for an empty name or a name given twice."""
-    from lpsdata.errors import LpsError
+    from lpsdata.errors import LpsError  # not at the top: start-up time (module docstring)
 
     if values is None:
         return None
@@ -256,7 +261,7 @@ def parse_cameras(values: str | Sequence[str] | None, option: str = "--cameras")
 
 def parse_renames(values: str | Sequence[str] | None, option: str = "--camera-name") -> dict[str, str]:
     """``CAMERA=NAME`` pairs, comma-separated or repeated -> {camera: name}."""
-    from lpsdata.errors import LpsError
+    from lpsdata.errors import LpsError  # not at the top: start-up time (module docstring)
 
     out: dict[str, str] = {}
     for item in parse_cameras(values, option) or []:
@@ -270,7 +275,7 @@ def parse_renames(values: str | Sequence[str] | None, option: str = "--camera-na
 # ---------------------------------------------------------------------------------- key=value commands
 def reject_dashed(args: Sequence[str], command: str) -> None:
     """``lps train --stage policy`` -> an error that names the key=value form (``stage=policy``)."""
-    from lpsdata.errors import LpsError
+    from lpsdata.errors import LpsError  # not at the top: start-up time (module docstring)
 
     for i, a in enumerate(args):
         if not a.startswith("-") or a in ("-", "--"):

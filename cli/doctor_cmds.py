@@ -22,7 +22,7 @@ def doctor(
     """Check that every committed chunk of every dataset is present and decodes, and that the
     commit record (meta/episode_ends) is sound; each problem names dataset, array and chunk
     file. Exits 1 while a problem remains."""
-    from lpsdata.doctor import check_store
+    from lpsdata.doctor import check_store  # not at the top: zarr and cv2, start-up time
 
     store = resolve_store(store, store_pos, "doctor")
     report = check_store(store, repair=repair)

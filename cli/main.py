@@ -1,5 +1,6 @@
 """Assembles the ``lps`` app. Each command group lives in its own module; library imports
-happen inside the commands so that ``lps --help`` is instant."""
+happen inside the commands so that ``lps --help`` is instant (:mod:`cli.common` says what
+they cost)."""
 
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ def _root(
 ) -> None:
     common.DEBUG["on"] = debug
     if int(os.environ.get("WORLD_SIZE", "1")) > 1 and ctx.invoked_subcommand:  # torchrun (torch imported only then)
-        from lpstrain.distributed import refusal
+        from lpstrain.distributed import refusal  # not at the top: torch, start-up time
 
         refused = refusal(ctx.invoked_subcommand)
         if refused and os.environ.get("RANK", "0") != "0":

@@ -35,7 +35,7 @@ def rollout(
         import torch
 
         torch.set_num_threads(threads)
-    from lpstrain.policy.rollout import rollout_run
+    from lpstrain.policy.rollout import rollout_run  # not at the top: torch, start-up time
 
     res = rollout_run(run, episodes, seed=seed, max_steps=max_steps, video_dir=video_dir, out=out, device=device)
     summary = {k: res[k] for k in ("success_rate", "episodes", "task", "robot", "max_steps", "train_episodes")}

@@ -39,7 +39,7 @@ def info(
     as_json: bool = typer.Option(False, "--json", help="Print JSON instead of a table."),
 ) -> None:
     """Datasets, episodes, frames, arrays, sizes on disk and flow coverage of a store."""
-    from lpsdata.info import describe_store, format_store
+    from lpsdata.info import describe_store, format_store  # not at the top: zarr and cv2, start-up time
 
     d = describe_store(resolve_store(store, store_pos, "info"))
     typer.echo(json.dumps(d, indent=2) if as_json else format_store(d))
@@ -55,6 +55,7 @@ def stats(
 ) -> None:
     """Compute min/max, mean/std, q01/q99 of every low-dim array (action, proprio, reward), store
     them in the dataset attrs and print them."""
+    # not at the top: zarr, start-up time
     from lpsdata.stats import compute_stats
     from lpsdata.store import Store
 

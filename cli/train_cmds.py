@@ -58,6 +58,7 @@ def train(
     finished stage is reused. Both need the run's settings unchanged (its config.json): a
     changed setting is an error naming it, unless --force. Device, loader workers, autocast and
     the log / checkpoint intervals may change between sessions of a run."""
+    # not at the top: start-up time of lps --help (numpy and yaml through lpsdata/lpstrain.config, torch through lpstrain.runs)
     from lpsdata.errors import LpsError
     from lpstrain.config import load_config
     from lpstrain.runs import replace_changed_runs
@@ -98,6 +99,7 @@ def eval_cmd(
     """Closed-loop evaluation in robosuite: success rates per method over seeds of the dev (or
     test) episodes at the task's standard horizon, a results table, a bar plot and rollout
     videos in runs/<experiment>/eval/."""
+    # not at the top: start-up time of lps --help (numpy, torch)
     from lpstrain.config import load_config
     from lpstrain.evaluate import evaluate
 
@@ -127,6 +129,7 @@ def experiment(
     train each (variant, training seed) (finished stages are reused when their settings are
     unchanged, see `lps train --help`), choose the policy checkpoint on dev episodes, evaluate on
     the test episodes, and report mean ± std over training seeds with paired statistics against BC."""
+    # not at the top: start-up time of lps --help (torch)
     from lpstrain.experiment import run_experiment
     from lpstrain.runs import replace_changed_runs
 
@@ -146,7 +149,7 @@ def quickstart(
     """The whole chain on a small embedded default: collect multi-robot Lift demos in robosuite,
     compute flow, train all stages, evaluate BC vs LPS, print the table. About 10 minutes on 2
     CPU cores; re-running resumes."""
-    from lpstrain.quickstart import run_quickstart
+    from lpstrain.quickstart import run_quickstart  # not at the top: torch, start-up time
 
     reject_dashed(args or [], "quickstart")
     typer.echo("lps quickstart: collect demos, flow, pretrain, policy, finetune, value, evaluation.")
@@ -166,7 +169,7 @@ def config_show(
 ) -> None:
     """Print the resolved config (manifest, preset and overrides applied; what every run writes
     to config.json) and exit. `lps train ... --print-config` prints the same."""
-    from lpstrain.config import load_config
+    from lpstrain.config import load_config  # not at the top: numpy and yaml, start-up time
 
     reject_dashed(args or [], "config show")
     manifest, rest = split_args(args or [])
