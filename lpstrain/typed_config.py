@@ -80,7 +80,7 @@ def from_dict(cls: type, data: Any, where: str, prefix: str = "") -> Any:
         if n not in kwargs and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
     ]
     if missing:
-        raise LpsError(f"{where}: missing key {prefix}{missing[0]!r}")
+        raise LpsError(f"{where}: missing key {prefix + missing[0]!r}")
     try:
         return cls(**kwargs)  # each section's __post_init__ checks its ranges
     except FieldError as e:
