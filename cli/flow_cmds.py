@@ -31,7 +31,7 @@ def compute(
 
     Flow is zero at each episode's last frame. Per-episode progress is kept in
     meta/flow_done_<camera>; the method and its parameters in the dataset attrs."""
-    from lpsdata.flow import compute_flow, parse_params
+    from lpsdata.flow import compute_flow, parse_params  # not at the top: start-up time of lps --help
 
     reports = compute_flow(
         store, datasets=dataset, camera=camera, method=method, workers=workers, dtype=dtype,
@@ -58,10 +58,10 @@ def show(
     fps: Optional[float] = typer.Option(None, "--fps", help="Video frame rate; default: the dataset's fps."),
 ) -> None:
     """Render an episode's frames beside their flow in the Middlebury colour coding, with a legend."""
-    from lpsdata import viz
-    from lpsdata.errors import LpsError
-    from lpsdata.flow import episode_frames_and_flow
-    from lpsdata.store import Store
+    from lpsdata import viz  # not at the top: start-up time of lps --help
+    from lpsdata.errors import LpsError  # not at the top: start-up time of lps --help
+    from lpsdata.flow import episode_frames_and_flow  # not at the top: start-up time of lps --help
+    from lpsdata.store import Store  # not at the top: start-up time of lps --help
 
     suffix = out.suffix.lower()
     if suffix not in viz.IMAGE_SUFFIXES + viz.VIDEO_SUFFIXES:

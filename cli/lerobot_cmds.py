@@ -25,8 +25,8 @@ def ingest_lerobot_cmd(
     quiet: bool = quiet_option(),
 ) -> None:
     """Read a LeRobotDataset v3 (parquet frames + mp4 videos) into a store, one atomic episode at a time; re-running resumes."""
-    from lpsdata.errors import LpsError
-    from lpsdata.sources.lerobot import LeRobotConfig, ingest_lerobot
+    from lpsdata.errors import LpsError  # not at the top: start-up time of lps --help
+    from lpsdata.sources.lerobot import LeRobotConfig, ingest_lerobot  # not at the top: start-up time of lps --help
 
     picked = None
     if episodes:
@@ -53,7 +53,7 @@ def export_lerobot_cmd(
     quiet: bool = quiet_option(),
 ) -> None:
     """Write a store dataset as a LeRobotDataset v3 directory (parquet frames, one mp4 per camera, meta/info.json, stats, episodes, tasks)."""
-    from lpsdata.export_lerobot import export_lerobot
+    from lpsdata.export_lerobot import export_lerobot  # not at the top: start-up time of lps --help
 
     store = resolve_store(store, store_pos, "export lerobot")
     r = export_lerobot(store, dataset, out, vcodec=vcodec, crf=crf, overwrite=overwrite, progress=not quiet)

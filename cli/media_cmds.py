@@ -12,7 +12,7 @@ from cli.common import (CAMERAS_METAVAR, image_size_option, ingest_app, parse_ca
 
 
 def _need(store: Optional[Path], dataset: Optional[str]) -> tuple[Path, str]:
-    from lpsdata.errors import LpsError
+    from lpsdata.errors import LpsError  # not at the top: start-up time of lps --help
 
     missing = [n for n, v in (("--store", store), ("--dataset", dataset)) if not v]
     if missing:
@@ -44,8 +44,8 @@ def rosbag(
     progress: Optional[bool] = progress_option(),
 ) -> None:
     """Read ROS bags into a store: images resampled to a fixed rate by nearest timestamp, optional actions aligned the same way."""
-    from lpsdata.errors import LpsError
-    from lpsdata.sources.rosbag import RosbagConfig, find_bags, format_topics, ingest_rosbag, list_topics
+    from lpsdata.errors import LpsError  # not at the top: start-up time of lps --help
+    from lpsdata.sources.rosbag import RosbagConfig, find_bags, format_topics, ingest_rosbag, list_topics  # not at the top: start-up time of lps --help
 
     if list_:
         skipped = []
@@ -94,7 +94,7 @@ def video(
     progress: Optional[bool] = progress_option(),
 ) -> None:
     """Read videos (any codec FFmpeg decodes, H.264 included) into an action-free dataset, cut into fixed-length episodes."""
-    from lpsdata.sources.video import VideoConfig, ingest_video
+    from lpsdata.sources.video import VideoConfig, ingest_video  # not at the top: start-up time of lps --help
 
     cfg = VideoConfig(fps=fps, episode_seconds=episode_seconds or None, min_seconds=min_seconds,
                       camera=camera_name, source_fps=source_fps)

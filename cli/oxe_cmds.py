@@ -60,7 +60,7 @@ def ingest_oxe_cmd(
     """Stream an OXE dataset shard by shard (CRC-checked, one episode in memory), standardize
     its keys (7-dim end-effector delta + gripper where the dataset allows), resize the cameras
     and append each episode atomically. Re-running resumes where it stopped."""
-    from lpsdata.sources.oxe import ingest_oxe
+    from lpsdata.sources.oxe import ingest_oxe  # not at the top: start-up time of lps --help
 
     renames = parse_renames(camera_name)
     r = ingest_oxe(

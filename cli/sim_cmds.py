@@ -30,7 +30,7 @@ def collect_robosuite_cmd(
     quiet: bool = quiet_option(),
 ) -> None:
     """Collect scripted expert demos in robosuite (resumable: re-run the same command after a kill)."""
-    from lpsdata.sources.robosuite import collect_robosuite
+    from lpsdata.sources.robosuite import collect_robosuite  # not at the top: start-up time of lps --help
 
     r = collect_robosuite(
         store, task=task, robot=robot, episodes=episodes, dataset=dataset,
@@ -56,7 +56,7 @@ def ingest_robosuite_cmd(
     quiet: bool = quiet_option(),
 ) -> None:
     """Ingest robomimic-layout demos directly, or robosuite demo.hdf5 by replaying its states."""
-    from lpsdata.sources.robosuite import ingest_robosuite
+    from lpsdata.sources.robosuite import ingest_robosuite  # not at the top: start-up time of lps --help
 
     r = ingest_robosuite(
         file, store, dataset=dataset, cameras=parse_cameras(cameras),
@@ -77,7 +77,7 @@ def export_robomimic_cmd(
     model_file: bool = typer.Option(True, "--model-file/--no-model-file", help="Store each demo's MuJoCo XML (needs robosuite; datasets with sim settings only)."),
 ) -> None:
     """Write a store dataset as a robomimic-layout HDF5 (data/demo_i/{obs, next_obs, actions, rewards, dones, states}, mask/{train, valid}) that robomimic's SequenceDataset loads with its defaults."""
-    from lpsdata.export import export_robomimic
+    from lpsdata.export import export_robomimic  # not at the top: start-up time of lps --help
 
     store = resolve_store(store, store_pos, "export robomimic")
     r = export_robomimic(store, dataset, out, overwrite=overwrite, flip=flip, model_file=model_file)

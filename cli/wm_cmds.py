@@ -23,8 +23,8 @@ def predict(
 ) -> None:
     """Open-loop predictions on held-out target episodes: a PNG grid of real vs imagined frames
     and the per-step image MSE / latent cosine similarity as JSON."""
-    from lpstrain.config import load_config
-    from lpstrain.world_model.predict import predict_from_run
+    from lpstrain.config import load_config  # not at the top: start-up time of lps --help
+    from lpstrain.world_model.predict import predict_from_run  # not at the top: start-up time of lps --help
 
     cfg = load_config(manifest) if manifest else None
     rep = predict_from_run(run, out, context=context, horizon=horizon, episodes=episodes, device=device, cfg=cfg, stride=stride)

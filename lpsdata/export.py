@@ -34,10 +34,12 @@ import os
 from pathlib import Path
 from typing import Any
 
+import h5py
 import numpy as np
 
 from lpsdata.errors import LpsError
-from lpsdata.sim import BIMANUAL, num_arms
+from lpsdata.sim import BIMANUAL, make_env_from_dataset, num_arms
+from lpsdata.store import Store
 
 
 def _env_args(spec: Any) -> dict[str, Any]:
@@ -101,10 +103,6 @@ def export_robomimic(
     of the dataset's env to every demo (needs ``provenance.env``; skipped otherwise).
     ``object_obs`` writes ``obs/object`` where the dataset allows it (see the module docstring).
     Returns ``{"demos", "frames", "train", "valid", "object", "notes"}``."""
-    import h5py
-
-    from lpsdata.store import Store
-
     out = Path(out)
     if out.exists() and not overwrite:
         raise LpsError(f"{out}: exists (pass --overwrite to replace it)")
@@ -138,8 +136,6 @@ def export_robomimic(
         xml = None
         try:
             if (model_file or object_from == "state") and has_env:
-                from lpsdata.sim import make_env_from_dataset
-
                 env = make_env_from_dataset(spec, cameras=())
                 xml = env.raw.sim.model.get_xml() if model_file else None
                 sdim = 1 + env.raw.sim.model.nq + env.raw.sim.model.nv

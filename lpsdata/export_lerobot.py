@@ -37,9 +37,11 @@ from typing import Any
 
 import numpy as np
 import polars as pl
+from tqdm import tqdm
 
 from lpsdata.errors import LpsError
 from lpsdata.schema import FLOW_PREFIX, image_key
+from lpsdata.store import Store
 from lpsdata.sources.lerobot import (
     CHUNKS_SIZE, CODEBASE_VERSION, DATA_FILE_MB, DATA_PATH, DONE_KEY, EPISODES_PATH, IMAGES_PREFIX, INFO_PATH,
     REWARD_KEY, STATE_KEY, STATS_PATH, TASKS_PATH, VIDEO_FILE_MB, VIDEO_PATH, next_file,
@@ -244,10 +246,6 @@ def export_lerobot(
     ``data_file_mb`` / ``video_file_mb``: where files roll over (LeRobot's defaults).
 
     Returns ``{"episodes", "frames", "out", "video_files", "notes"}``."""
-    from tqdm import tqdm
-
-    from lpsdata.store import Store
-
     out = Path(out)
     if vcodec not in VCODECS:
         raise LpsError(f"--vcodec {vcodec!r}: expected one of {', '.join(VCODECS)}")
