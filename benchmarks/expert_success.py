@@ -5,8 +5,14 @@ rates collection sees.
 
     python benchmarks/expert_success.py --episodes 50 [--tasks Lift,PickPlaceCan,NutAssemblySquare] [--robots ...]
 
-Writes benchmarks/results/expert_success.json (merged with the pairs already there). A pair
-without an expert is listed on stdout and left out of the file.
+Writes benchmarks/results/expert_success.json (merged with the pairs already there), rewritten
+after every episode so that a killed run keeps what it measured. Each row lists the episodes
+(seed, success, steps; for TwoArmTransport also which half of the task was done: the trash in
+the trash bin, the hammer in the target bin). A pair without an expert is listed on stdout and
+left out of the file.
+
+    python benchmarks/expert_success.py --tasks TwoArmTransport --robots Panda \
+        --out benchmarks/results/expert_transport.json
 """
 
 from __future__ import annotations
@@ -26,6 +32,8 @@ def main() -> None:
     p.add_argument("--robots", default="Panda,IIWA,UR5e,Kinova3", help="comma-separated robots")
     p.add_argument("--seed", type=int, default=0, help="base seed, as lps collect robosuite --seed")
     p.add_argument("--out", default=str(Path(__file__).parent / "results" / "expert_success.json"))
+    p.add_argument("--first", type=int, default=0, help="first episode index (to split a long run)")
+    p.add_argument("--verbose", action="store_true", help="print every episode")
     args = p.parse_args()
 
     from lpsdata.experts import EXPERT_TASKS, make_expert, run_episode
@@ -40,25 +48,34 @@ def main() -> None:
                 continue
             env = make_env(robot, task, cameras=())
             t0 = time.perf_counter()
-            succ, lengths = [], []
-            for i in range(args.episodes):
+            succ, lengths, episodes = [], [], []
+            for i in range(args.first, args.first + args.episodes):
                 s = episode_seed(args.seed, i)
                 r = run_episode(env, make_expert(env, np.random.default_rng([s, 1])), s)
                 succ.append(bool(r["success"]))
                 lengths.append(r["length"])
+                ep = {"index": i, "seed": int(s), "success": succ[-1], "steps": r["length"]}
+                if task == "TwoArmTransport":  # which half of the task was done
+                    tr = env.raw.transport
+                    ep.update(trash_in_trash_bin=bool(tr.trash_in_trash_bin),
+                              hammer_in_target_bin=bool(tr.payload_in_target_bin),
+                              hammer_pos=[round(float(v), 3) for v in tr.payload_pos])
+                episodes.append(ep)
+                dt = time.perf_counter() - t0
+                row = {
+                    "episodes": len(succ), "successes": int(sum(succ)), "success_rate": float(np.mean(succ)),
+                    "mean_length": float(np.mean(lengths)), "min_length": int(min(lengths)),
+                    "max_length": int(max(lengths)), "failed_indices": [e["index"] for e in episodes if not e["success"]],
+                    "horizon": env.horizon, "seconds": round(dt, 1), "seed": args.seed, "per_episode": episodes,
+                }
+                results[f"{task}/{robot}"] = row
+                out_path.parent.mkdir(parents=True, exist_ok=True)
+                out_path.write_text(json.dumps(results, indent=2))
+                if args.verbose:
+                    print(f"  episode {i}: {'success' if succ[-1] else 'failure'} in {r['length']} steps", flush=True)
             env.close()
-            dt = time.perf_counter() - t0
-            row = {
-                "episodes": args.episodes, "successes": int(sum(succ)), "success_rate": float(np.mean(succ)),
-                "mean_length": float(np.mean(lengths)), "min_length": int(min(lengths)),
-                "max_length": int(max(lengths)), "failed_indices": [i for i, s in enumerate(succ) if not s],
-                "seconds": round(dt, 1), "seed": args.seed,
-            }
-            results[f"{task}/{robot}"] = row
-            print(f"{task:17s} {robot:8s} success {row['successes']}/{args.episodes} = {row['success_rate']:.2f}  "
+            print(f"{task:17s} {robot:8s} success {row['successes']}/{row['episodes']} = {row['success_rate']:.2f}  "
                   f"length {row['mean_length']:.0f} [{row['min_length']}, {row['max_length']}]  {dt:.0f}s", flush=True)
-            out_path.parent.mkdir(parents=True, exist_ok=True)
-            out_path.write_text(json.dumps(results, indent=2))
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
 """Scripted experts for robosuite tasks, with the variety of human teleoperation.
 
 An expert reads privileged state from the simulator (object poses, the gripper site) and emits
-the same 7-dim OSC_POSE delta action a teleoperator would (see :mod:`lpsdata.sim`). Every
+the same 7-dim OSC_POSE delta action a teleoperator would (see :mod:`lpsdata.sim`; 14-dim for
+the bimanual Transport, in each robot's own base frame). Every
 episode draws its own *style* from the expert's generator: approach via-points off the straight
 line, speed limits and gains, hover and lift heights, grasp yaw choice, pauses at phase
 boundaries, and small Gaussian action noise. Demos of one task therefore differ in path and
@@ -20,12 +21,17 @@ Square         Panda, IIWA                         approach the handle, descend,
                                                    carry over the peg turning the nut square
                                                    to it (closed loop on the nut), lower,
                                                    release, retreat
+Transport      Panda (both arms)                   arm 0: lid off the start bin, hammer out
+                                                   of it, held out over the gap; arm 1: trash
+                                                   into the trash bin, takes the hammer, into
+                                                   the target bin (the arms wait for each
+                                                   other at the hand-over)
 =============  ==================================  ========================================
 
-(Square: ``NutAssemblySquare``.) No expert yet for TwoArmTransport, nor for PickPlaceCan and
-Square on UR5e / Kinova3: their Robotiq 85 gripper stops with the fingertips ~5.6 cm apart in
-robosuite 1.5.2 (its linkage collides with itself), wider than the 5 cm can and the nut's
-3.2 cm handle.
+(Square: ``NutAssemblySquare``; Transport: ``TwoArmTransport``, 14-D action, one expert per
+arm.) No expert yet for PickPlaceCan and Square on UR5e / Kinova3: their Robotiq 85 gripper
+stops with the fingertips ~5.6 cm apart in robosuite 1.5.2 (its linkage collides with itself),
+wider than the 5 cm can and the nut's 3.2 cm handle. Transport has only Panda so far.
 
 Grippers: Panda's parallel jaw grasps the cube across two faces; the Robotiq 85 gripper
 (UR5e, Kinova3) slips on faces and holds the cube across its diagonal (45° yaw) a little below
@@ -58,6 +64,7 @@ EXPERT_TASKS = {
     # The Robotiq 85 (UR5e, Kinova3) stops with its fingertips ~5.6 cm apart (its linkage
     # collides with itself in robosuite 1.5.2): it cannot close on the 3.2 cm handle.
     "NutAssemblySquare": ("Panda", "IIWA"),
+    "TwoArmTransport": ("Panda",),  # both arms the same robot
 }
 
 
@@ -124,6 +131,8 @@ class Expert:
         self.rng = rng if rng is not None else np.random.default_rng()
         self.grip = GRIPPERS[env.robot]
         self.done = False
+        self.arm = 0  # which robot of the env this expert drives (bimanual tasks: one expert per arm)
+        self.base_rot: np.ndarray | None = None  # world -> that robot's base frame, when it is turned
 
     # ---------------------------------------------------------------- sim reads
     @property
@@ -131,10 +140,10 @@ class Expert:
         return self.env.raw.sim
 
     def eef_pos(self) -> np.ndarray:
-        return np.array(self.sim.data.site_xpos[self.env.raw.robots[0].eef_site_id["right"]])
+        return np.array(self.sim.data.site_xpos[self.env.raw.robots[self.arm].eef_site_id["right"]])
 
     def eef_rot(self) -> np.ndarray:
-        return np.array(self.sim.data.site_xmat[self.env.raw.robots[0].eef_site_id["right"]]).reshape(3, 3)
+        return np.array(self.sim.data.site_xmat[self.env.raw.robots[self.arm].eef_site_id["right"]]).reshape(3, 3)
 
     def eef_yaw(self) -> float:
         x = self.eef_rot()[:, 0]
@@ -171,6 +180,8 @@ class Expert:
         a[3:6] = np.clip(rot_err * self.kr, -1.0, 1.0)
         a[6] = gripper
         reached = bool(np.linalg.norm(err) < tol and np.linalg.norm(rot_err) < 0.15)
+        if self.base_rot is not None:  # OSC takes its deltas in the robot's base frame
+            a[:3], a[3:6] = self.base_rot.T @ a[:3], self.base_rot.T @ a[3:6]
         return a, reached
 
     def act(self) -> np.ndarray:
@@ -191,7 +202,9 @@ class Expert:
 
 class _Phased(Expert):
     """Experts as a list of phases; each phase is (kind, params) and ends by reaching its
-    target, by a step count, or by the task's success."""
+    target, by a step count, or by the task's success. A move with ``until`` (a callable) ends
+    when it returns True instead (waiting for the other arm); a phase's ``then`` (a callable)
+    runs when the phase ends."""
 
     def reset(self) -> None:
         self.draw_style()
@@ -228,10 +241,14 @@ class _Phased(Expert):
                     return a
             else:  # move
                 a, reached = self.track(ph["target"](), self._yaw(ph), ph["gripper"], ph["tol"])
+                if "until" in ph:  # a wait: ends on its condition (another arm's progress), not on arrival
+                    reached = ph["until"]()
                 limit = ph.get("max_steps", 80)
                 if not reached and self.steps_in_phase < limit:
                     self.steps_in_phase += 1
                     return a
+            if "then" in ph:  # tell the other arm this phase is over
+                ph["then"]()
             self.i += 1
             self.steps_in_phase = 0
 
@@ -430,11 +447,256 @@ class NutAssemblySquareExpert(_Phased):
         return phases
 
 
+class _TransportArm(_Phased):
+    """One arm of :class:`TwoArmTransportExpert`: a phase list of its own (built by the owner),
+    reading robot ``arm``'s gripper site and acting in that robot's base frame (the two robots
+    are turned ±90° about z, facing each other)."""
+
+    def __init__(self, owner: TwoArmTransportExpert, arm: int, rng: np.random.Generator):
+        super().__init__(owner.env, rng)
+        self.owner, self.arm = owner, arm
+        root = self.sim.model.body_name2id(self.env.raw.robots[arm].robot_model.root_body)
+        self.base_rot = np.array(self.sim.data.body_xmat[root]).reshape(3, 3)
+
+    def draw_style(self) -> None:  # one operator's style for both hands
+        for k in ("speed", "kp", "kr", "noise", "pause_prob"):
+            setattr(self, k, getattr(self.owner, k))
+
+    def build(self) -> list[dict]:
+        return self.owner.build_arm(self)
+
+
+class TwoArmTransportExpert(Expert):
+    """TwoArmTransport with two opposed arms. Arm 0 (beside the start bin) lifts the lid off the
+    start bin and puts it down on its table, picks the hammer by the end of its handle, and
+    holds it out over the gap between the tables, handle along the gap, head first. Arm 1
+    meanwhile takes the trash cube out of the target bin and drops it into the trash bin, then
+    waits above the hand-over point; once the hammer is held out it grasps the handle next to
+    the head, arm 0 lets go and backs off, and arm 1 lowers the hammer into the target bin
+    (turned diagonal to it) and lets go. Success is robosuite's own check: the hammer touches
+    the target bin's floor and the trash the trash bin's floor.
+
+    The arms run their own phase lists at once and wait for each other at the hand-over (the
+    ``flags`` they set). Both follow one style (speed, gains, noise, pauses), drawn per episode;
+    grasp points along the handle, heights, the hand-over point and the via-points are drawn
+    per episode as well."""
+
+    def reset(self) -> None:
+        self.draw_style()
+        self.done = False
+        self.flags: dict[str, bool] = {"presented": False, "taken": False, "released": False}
+        r = self.rng
+        raw = self.env.raw
+        self.table_z = float(raw.table_offsets[0][2])
+        # Grasp points along the handle, from the hammer's centre towards the head: arm 0 holds
+        # the far end, arm 1 the part next to the head, near the centre of mass (5.9 cm towards
+        # the head), 11-14 cm apart (a Panda palm is 6.4 cm thick along the handle). The fingers'
+        # pads hold no torque about their closing axis, so the hammer hangs ~20° head-down from
+        # arm 0's hand. The hand-over point is midway between the robots, at the edge of both
+        # arms' reach (each base is 0.81 m from it).
+        self.s0, self.s1 = r.uniform(-0.08, -0.065), r.uniform(0.045, 0.06)
+        y_c = -(self.s0 + self.s1) / 2 + r.normal(0, 0.01)
+        self.handover = np.array([r.uniform(-0.03, 0.05), y_c, self.table_z + r.uniform(0.24, 0.3)])
+        self.arms = [_TransportArm(self, i, np.random.default_rng(r.integers(2**63, size=2))) for i in (0, 1)]
+        for arm in self.arms:
+            arm.reset()
+
+    def act(self) -> np.ndarray:
+        a = np.concatenate([arm.act() for arm in self.arms])
+        self.done = all(arm.done for arm in self.arms)
+        return a
+
+    def step_plan(self) -> np.ndarray:  # the arms plan for themselves (act)
+        raise NotImplementedError
+
+    # ---------------------------------------------------------------- object reads
+    def hammer(self) -> tuple[np.ndarray, np.ndarray]:
+        """The hammer's centre (middle of the handle) and its handle axis towards the head."""
+        tr = self.env.raw.transport
+        R = np.array(self.sim.data.body_xmat[tr.payload_body_id]).reshape(3, 3)
+        return np.array(self.sim.data.body_xpos[tr.payload_body_id]), R[:, 2]
+
+    def hammer_point(self, s: float, dz: float):
+        """A target on the handle, ``s`` metres from the centre towards the head (closed loop)."""
+        def target() -> np.ndarray:
+            c, d = self.hammer()
+            return c + s * d + np.r_[0.0, 0.0, dz]
+        return target
+
+    def hammer_yaw(self) -> float:
+        _, d = self.hammer()
+        return float(np.arctan2(d[1], d[0]))
+
+    def hammer_to(self, arm: _TransportArm, goal):
+        """Hand target that brings the hammer's centre to ``goal()`` (steered by the hammer)."""
+        def target() -> np.ndarray:
+            c, _ = self.hammer()
+            return arm.eef_pos() + (goal() - c)
+        return target
+
+    def turn_hammer(self, arm: _TransportArm, heading: float):
+        """Hand yaw that turns the handle (towards the head) to ``heading``; none while the
+        handle is steeper than 45° (its heading is not defined when it hangs)."""
+        def yaw() -> float:
+            _, d = self.hammer()
+            if np.hypot(d[0], d[1]) < np.sqrt(0.5):
+                return arm.eef_yaw()
+            return arm.eef_yaw() + _wrap(heading - self.hammer_yaw(), 2 * np.pi)
+        return yaw
+
+    def flag(self, name: str):
+        return lambda: self.flags.__setitem__(name, True)
+
+    def build_arm(self, arm: _TransportArm) -> list[dict]:
+        return self.build_lid_and_hammer(arm) if arm.arm == 0 else self.build_trash_and_receive(arm)
+
+    # ---------------------------------------------------------------- arm 0
+    def build_lid_and_hammer(self, arm: _TransportArm) -> list[dict]:
+        r, tr, tz = arm.rng, self.env.raw.transport, self.table_z
+        gid = tr.lid_handle_geom_ids[0]
+        handle = np.array(self.sim.data.geom_xpos[gid])
+        lid_x = np.array(self.sim.data.geom_xmat[gid]).reshape(3, 3)[:, 0]
+        lid_yaw = float(np.arctan2(lid_x[1], lid_x[0]))
+        yaw = arm.grasp_yaw(lid_yaw, np.pi)  # closes across the handle's 2 cm width
+        grasp = handle + np.r_[r.normal(0, 0.002, 2), r.uniform(0.001, 0.005)]
+        hover = grasp + np.r_[0, 0, r.uniform(0.05, 0.1)]
+        lifted = grasp + np.r_[0, 0, r.uniform(0.07, 0.11)]
+        # put the lid down on the table beside the bin, on the side away from the hand-over
+        place = np.r_[handle[0] - r.uniform(0.33, 0.4), handle[1] + r.normal(0, 0.02), lifted[2]]
+        down = np.r_[place[:2], tz + 0.025 + r.uniform(0.03, 0.06)]  # lid's underside 2.5 cm below the hand
+        high = tz + r.uniform(0.24, 0.28)  # over the bin walls (15 cm) with the fingers
+        up = np.r_[down[:2], high]
+
+        h_yaw = self.hammer_yaw()
+        hyaw = arm.grasp_yaw(h_yaw + np.pi / 2, np.pi)  # fingers across the handle
+        s0 = self.s0
+        h_hover = self.hammer_point(s0, r.uniform(0.15, 0.2))
+        h_grasp = self.hammer_point(s0, r.uniform(0.002, 0.006))
+        held: list[np.ndarray] = []
+
+        def h_held() -> np.ndarray:
+            if not held:
+                held.append(h_grasp())
+            return held[0]
+
+        h_lift = lambda: np.r_[held[0][:2], tz + r_lift]  # noqa: E731
+        r_lift = r.uniform(0.28, 0.32)
+        goal = lambda: self.handover  # noqa: E731
+        out_at: list[np.ndarray] = []
+
+        def back_off() -> np.ndarray:
+            if not out_at:  # up out of the way of the hammer, then back towards the robot
+                out_at.append(arm.eef_pos() + np.r_[0, 0, r.uniform(0.06, 0.1)])
+            return out_at[0]
+
+        def home() -> np.ndarray:
+            return out_at[0] + np.r_[0, -r_home, 0]
+        r_home = r.uniform(0.12, 0.2)
+        ph = [arm.move(p, yaw, -1.0, tol=0.03) for p in arm.via_point(arm.eef_pos(), hover)]
+        ph += [arm.move(hover, yaw, -1.0, tol=0.015)]
+        ph += arm.pause_phase(-1.0)
+        ph += [arm.move(grasp, yaw, -1.0, tol=0.006, max_steps=60)]
+        ph += [{"kind": "gripper", "steps": arm.grip.close_steps + int(r.integers(2, 8)),
+                "target": lambda g=grasp: g, "yaw": yaw, "gripper": 1.0}]
+        ph += [arm.move(lifted, yaw, 1.0, tol=0.02, max_steps=60)]
+        ph += [arm.move(place, yaw, 1.0, tol=0.02, max_steps=100)]
+        ph += [arm.move(down, yaw, 1.0, tol=0.02, max_steps=40)]
+        ph += [{"kind": "gripper", "steps": int(r.integers(6, 10)), "target": lambda g=down: g, "yaw": yaw,
+                "gripper": -1.0}]
+        ph += [arm.move(up, yaw, -1.0, tol=0.03, max_steps=60)]
+        ph += [arm.move(h_hover, hyaw, -1.0, tol=0.015, max_steps=100)]
+        ph += arm.pause_phase(-1.0)
+        ph += [arm.move(h_grasp, hyaw, -1.0, tol=0.005, max_steps=60)]
+        ph += [{"kind": "gripper", "steps": arm.grip.close_steps + int(r.integers(2, 8)),
+                "target": h_held, "yaw": hyaw, "gripper": 1.0}]
+        ph += [arm.move(h_lift, hyaw, 1.0, tol=0.03, max_steps=60)]
+        # hold the hammer out over the gap, the handle pointing at arm 1 (+y), head first
+        ph += [arm.move(self.hammer_to(arm, goal), self.turn_hammer(arm, np.pi / 2), 1.0, tol=0.015,
+                        max_steps=150, then=self.flag("presented"))]
+        ph += [arm.move(self.hammer_to(arm, goal), self.turn_hammer(arm, np.pi / 2), 1.0, tol=1.0,
+                        until=lambda: self.flags["taken"], max_steps=400)]
+        ph += [{"kind": "gripper", "steps": int(r.integers(10, 15)), "target": lambda: arm.eef_pos(),
+                "yaw": lambda: arm.eef_yaw(), "gripper": -1.0, "then": self.flag("released")}]
+        ph += [arm.move(back_off, lambda: arm.eef_yaw(), -1.0, tol=0.02, max_steps=40)]
+        ph += [arm.move(home, lambda: arm.eef_yaw(), -1.0, tol=0.03, max_steps=60)]
+        ph += [{"kind": "pause", "steps": 400, "gripper": -1.0, "end_on_success": True}]
+        return ph
+
+    # ---------------------------------------------------------------- arm 1
+    def build_trash_and_receive(self, arm: _TransportArm) -> list[dict]:
+        r, tr, tz = arm.rng, self.env.raw.transport, self.table_z
+        trash = np.array(tr.trash_pos)
+        t_yaw = _yaw_of_quat_wxyz(np.array(self.sim.data.body_xquat[tr.trash_body_id]))
+        yaw = arm.grasp_yaw(t_yaw, np.pi / 2)
+        offset = np.r_[r.normal(0, 0.003, 2), 0.0]
+        hover = trash + offset + np.r_[0, 0, r.uniform(0.15, 0.2)]
+        grasp = trash + offset + np.r_[0, 0, arm.grip.grasp_dz + r.uniform(-0.003, 0.003)]
+        high = tz + r.uniform(0.26, 0.3)
+        lifted = np.r_[grasp[:2], high]
+        bin_ = np.array(tr.trash_bin_pos)
+        above = np.r_[bin_[:2] + r.normal(0, 0.015, 2), high]
+        drop = np.r_[above[:2], bin_[2] + r.uniform(0.12, 0.16)]
+
+        # the hand-over: wait above arm 1's grasp point on the held-out handle (along +y)
+        s1 = self.s1
+        wait_at = self.handover + np.r_[0, s1 + r.uniform(0.0, 0.04), r.uniform(0.16, 0.22)]
+        ryaw = arm.grasp_yaw(np.pi / 2 + np.pi / 2, np.pi)  # fingers across a handle along y
+        back = np.r_[0.0, 0.0, r.uniform(0.06, 0.1)]
+        h_grasp = self.hammer_point(s1, r.uniform(0.002, 0.006))
+        h_hover = lambda: h_grasp() + back  # noqa: E731
+        held: list[np.ndarray] = []
+
+        def h_held() -> np.ndarray:
+            if not held:
+                held.append(h_grasp())
+            return held[0]
+
+        tbin = np.array(tr.target_bin_pos)
+        heading = np.pi / 2 + r.choice([-1.0, 1.0]) * np.pi / 4 + r.normal(0, 0.1)  # diagonal to the bin
+        carry = lambda: np.r_[tbin[:2] + aim, tz + r_carry]  # noqa: E731
+        lower = lambda: np.r_[tbin[:2] + aim, tbin[2] + r_lower]  # noqa: E731
+        aim, r_carry, r_lower = r.normal(0, 0.01, 2), r.uniform(0.28, 0.32), r.uniform(0.07, 0.09)
+        rise_at: list[np.ndarray] = []
+
+        def rise() -> np.ndarray:
+            if not rise_at:
+                rise_at.append(arm.eef_pos() + np.r_[0, 0, r.uniform(0.1, 0.15)])
+            return rise_at[0]
+
+        ph = [arm.move(p, yaw, -1.0, tol=0.03) for p in arm.via_point(arm.eef_pos(), hover)]
+        ph += [arm.move(hover, yaw, -1.0, tol=0.015)]
+        ph += arm.pause_phase(-1.0)
+        ph += [arm.move(grasp, yaw, -1.0, tol=0.006, max_steps=60)]
+        ph += [{"kind": "gripper", "steps": arm.grip.close_steps + int(r.integers(0, 8)),
+                "target": lambda g=grasp: g, "yaw": yaw, "gripper": 1.0}]
+        ph += [arm.move(lifted, yaw, 1.0, tol=0.03, max_steps=60)]
+        ph += [arm.move(above, yaw, 1.0, tol=0.02, max_steps=100)]
+        ph += [arm.move(drop, yaw, 1.0, tol=0.02, max_steps=40)]
+        ph += [{"kind": "gripper", "steps": int(r.integers(6, 12)), "target": lambda g=drop: g, "yaw": yaw,
+                "gripper": -1.0}]
+        ph += [arm.move(above, yaw, -1.0, tol=0.04, max_steps=40)]
+        ph += [arm.move(wait_at, ryaw, -1.0, tol=0.02, max_steps=120)]
+        # high above the hand-over point (out of the way of the hammer's head) until it is held out
+        ph += [arm.move(wait_at, ryaw, -1.0, tol=1.0, until=lambda: self.flags["presented"], max_steps=500)]
+        ph += [arm.move(h_hover, ryaw, -1.0, tol=0.015, max_steps=60)]
+        ph += [arm.move(h_grasp, ryaw, -1.0, tol=0.005, max_steps=60)]
+        ph += [{"kind": "gripper", "steps": arm.grip.close_steps + int(r.integers(2, 8)),
+                "target": h_held, "yaw": ryaw, "gripper": 1.0, "then": self.flag("taken")}]
+        ph += [arm.move(h_held, ryaw, 1.0, tol=1.0, until=lambda: self.flags["released"], max_steps=80)]
+        ph += [arm.move(self.hammer_to(arm, carry), self.turn_hammer(arm, heading), 1.0, tol=0.04, max_steps=150)]
+        ph += [arm.move(self.hammer_to(arm, lower), self.turn_hammer(arm, heading), 1.0, tol=0.015, max_steps=50)]
+        ph += [{"kind": "gripper", "steps": int(r.integers(10, 15)), "target": lambda: arm.eef_pos(),
+                "yaw": lambda: arm.eef_yaw(), "gripper": -1.0}]
+        ph += [arm.move(rise, lambda: arm.eef_yaw(), -1.0, tol=0.02, max_steps=60, end_on_success=True)]
+        ph += [{"kind": "pause", "steps": 30, "gripper": -1.0, "end_on_success": True}]
+        return ph
+
+
 def make_expert(env: SimEnv, rng: np.random.Generator | None = None) -> Expert:
     """The scripted expert for ``env.task`` / ``env.robot`` (raises :class:`LpsError` listing
     the supported pairs when there is none)."""
     cls = {"Lift": LiftExpert, "PickPlaceCan": PickPlaceCanExpert,
-           "NutAssemblySquare": NutAssemblySquareExpert}.get(env.task)
+           "NutAssemblySquare": NutAssemblySquareExpert, "TwoArmTransport": TwoArmTransportExpert}.get(env.task)
     if cls is None or env.robot not in EXPERT_TASKS.get(env.task, ()):
         raise LpsError(
             f"no scripted expert for {env.task}/{env.robot}: experts exist for "

@@ -106,19 +106,44 @@ def test_can_expert_succeeds_on_a_fixed_seed():
         assert r["success"] and r["length"] < env.horizon
 
 
-def test_missing_experts_are_one_line_errors(transport_env, tmp_path):
-    from lpsdata.experts import make_expert
+def test_missing_experts_are_one_line_errors(tmp_path):
     from lpsdata.sources.robosuite import collect_robosuite
 
-    with pytest.raises(LpsError, match="no scripted expert for TwoArmTransport/Panda"):
-        make_expert(transport_env)
     with pytest.raises(LpsError, match="no scripted expert for NutAssemblySquare/UR5e"):
         collect_robosuite(tmp_path / "s.zarr", task="NutAssemblySquare", robot="UR5e", episodes=1, progress=False)
+    with pytest.raises(LpsError, match="no scripted expert for TwoArmTransport/IIWA: robots with one are Panda"):
+        collect_robosuite(tmp_path / "s.zarr", task="TwoArmTransport", robot="IIWA", episodes=1, progress=False)
     assert not (tmp_path / "s.zarr").exists()
 
 
+def test_transport_expert_lifts_the_lid_and_the_trash_at_once(transport_env):
+    """The first 110 steps of a Transport episode: arm 0 has the lid off the start bin and arm 1
+    the trash out of the target bin's floor, both driven by one 14-D action."""
+    from lpsdata.experts import make_expert
+    from lpsdata.sim import episode_seed
+
+    env = transport_env
+    s = episode_seed(0, 0)
+    expert = make_expert(env, np.random.default_rng([s, 1]))
+    env.reset(s)
+    expert.reset()
+    tr = env.raw.transport
+    lid0, trash0 = tr.lid_handle_pos[2], tr.trash_pos[2]
+    eef1 = env.raw_obs["robot1_eef_pos"].copy()
+    for _ in range(110):
+        a = expert.act()
+        assert a.shape == (14,) and np.all(np.abs(a) <= 1.0)
+        env.step(a)
+    assert tr.lid_handle_pos[2] > lid0 + 0.04  # lifted off the bin
+    assert tr.trash_pos[2] > trash0 + 0.015  # off the bin's floor
+    # each arm moved to its own object: arm 1 went to the trash bin's side of the table
+    assert np.linalg.norm(env.raw_obs["robot1_eef_pos"][:2] - tr.trash_pos[:2]) < 0.03
+    assert np.linalg.norm(env.raw_obs["robot1_eef_pos"] - eef1) > 0.1
+    assert not env.success() and not expert.done
+
+
 def _transport_store(env, path, episodes=2, T=6):
-    """Episodes of random 14-D actions recorded in the Transport env (there is no expert)."""
+    """Episodes of random 14-D actions recorded in the Transport env (a few steps: faster than the expert)."""
     from lpsdata.schema import Episode
     from lpsdata.sources.robosuite import sim_dataset_spec
 
