@@ -579,9 +579,9 @@ class TwoArmTransportExpert(Expert):
                 held.append(h_grasp())
             return held[0]
 
-        h_lift = lambda: np.r_[held[0][:2], tz + r_lift]  # noqa: E731
+        h_lift = lambda: np.r_[held[0][:2], tz + r_lift]
         r_lift = r.uniform(0.28, 0.32)
-        goal = lambda: self.handover  # noqa: E731
+        goal = lambda: self.handover
         out_at: list[np.ndarray] = []
 
         def back_off() -> np.ndarray:
@@ -643,7 +643,7 @@ class TwoArmTransportExpert(Expert):
         ryaw = arm.grasp_yaw(np.pi / 2 + np.pi / 2, np.pi)  # fingers across a handle along y
         back = np.r_[0.0, 0.0, r.uniform(0.06, 0.1)]
         h_grasp = self.hammer_point(s1, r.uniform(0.002, 0.006))
-        h_hover = lambda: h_grasp() + back  # noqa: E731
+        h_hover = lambda: h_grasp() + back
         held: list[np.ndarray] = []
 
         def h_held() -> np.ndarray:
@@ -653,8 +653,8 @@ class TwoArmTransportExpert(Expert):
 
         tbin = np.array(tr.target_bin_pos)
         heading = np.pi / 2 + r.choice([-1.0, 1.0]) * np.pi / 4 + r.normal(0, 0.1)  # diagonal to the bin
-        carry = lambda: np.r_[tbin[:2] + aim, tz + r_carry]  # noqa: E731
-        lower = lambda: np.r_[tbin[:2] + aim, tbin[2] + r_lower]  # noqa: E731
+        carry = lambda: np.r_[tbin[:2] + aim, tz + r_carry]
+        lower = lambda: np.r_[tbin[:2] + aim, tbin[2] + r_lower]
         aim, r_carry, r_lower = r.normal(0, 0.01, 2), r.uniform(0.28, 0.32), r.uniform(0.07, 0.09)
         rise_at: list[np.ndarray] = []
 
