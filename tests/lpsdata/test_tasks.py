@@ -116,13 +116,14 @@ def test_missing_experts_are_one_line_errors(tmp_path):
     assert not (tmp_path / "s.zarr").exists()
 
 
-def test_transport_expert_lifts_the_lid_and_the_trash_at_once(transport_env):
+def test_transport_expert_lifts_the_lid_and_the_trash_at_once():
     """The first 110 steps of a Transport episode: arm 0 has the lid off the start bin and arm 1
-    the trash out of the target bin's floor, both driven by one 14-D action."""
+    the trash out of the target bin's floor, both driven by one 14-D action (no cameras: the
+    expert reads privileged poses)."""
     from lpsdata.experts import make_expert
-    from lpsdata.sim import episode_seed
+    from lpsdata.sim import episode_seed, make_env
 
-    env = transport_env
+    env = make_env("Panda", "TwoArmTransport", cameras=(), seed=0, horizon=700)
     s = episode_seed(0, 0)
     expert = make_expert(env, np.random.default_rng([s, 1]))
     env.reset(s)
@@ -140,6 +141,7 @@ def test_transport_expert_lifts_the_lid_and_the_trash_at_once(transport_env):
     assert np.linalg.norm(env.raw_obs["robot1_eef_pos"][:2] - tr.trash_pos[:2]) < 0.03
     assert np.linalg.norm(env.raw_obs["robot1_eef_pos"] - eef1) > 0.1
     assert not env.success() and not expert.done
+    env.close()
 
 
 def _transport_store(env, path, episodes=2, T=6):
