@@ -272,6 +272,17 @@ class _Phased(Expert):
         n = self.pause()
         return [{"kind": "pause", "steps": n, "gripper": gripper}] if n else []
 
+    def approach_and_grasp(self, hover: np.ndarray, grasp: np.ndarray, yaw: float) -> list[dict]:
+        """To ``hover`` above the object (by a random via-point at times), a pause at times, down
+        to ``grasp`` and the gripper closed there for a varying number of steps."""
+        phases = [self.move(p, yaw, -1.0, tol=0.03) for p in self.via_point(self.eef_pos(), hover)]
+        phases += [self.move(hover, yaw, -1.0, tol=0.015)]
+        phases += self.pause_phase(-1.0)
+        phases += [self.move(grasp, yaw, -1.0, tol=0.006, max_steps=60)]
+        phases += [{"kind": "gripper", "steps": self.grip.close_steps + int(self.rng.integers(0, 8)),
+                    "target": lambda g=grasp: g, "yaw": yaw, "gripper": 1.0}]
+        return phases
+
     def grasp_yaw(self, obj_yaw: float, period: float) -> float:
         """Gripper yaw that aligns with the object's faces (mod ``period``) plus the gripper's
         offset, nearest to the current yaw, with a little human imprecision."""
@@ -292,12 +303,7 @@ class LiftExpert(_Phased):
         hover = cube + offset + np.r_[0, 0, r.uniform(0.04, 0.12)]
         grasp = cube + offset + np.r_[0, 0, self.grip.grasp_dz + r.uniform(-0.003, 0.003)]
         lift = grasp + np.r_[r.normal(0, 0.02, 2), r.uniform(0.12, 0.2)]
-        phases = [self.move(p, yaw, -1.0, tol=0.03) for p in self.via_point(self.eef_pos(), hover)]
-        phases += [self.move(hover, yaw, -1.0, tol=0.015)]
-        phases += self.pause_phase(-1.0)
-        phases += [self.move(grasp, yaw, -1.0, tol=0.006, max_steps=60)]
-        phases += [{"kind": "gripper", "steps": self.grip.close_steps + int(r.integers(0, 8)),
-                    "target": lambda g=grasp: g, "yaw": yaw, "gripper": 1.0}]
+        phases = self.approach_and_grasp(hover, grasp, yaw)
         phases += self.pause_phase(1.0)
         phases += [self.move(lift, yaw, 1.0, tol=0.01, max_steps=120, end_on_success=True)]
         phases += [{"kind": "pause", "steps": 30, "gripper": 1.0, "end_on_success": True}]
@@ -333,12 +339,7 @@ class PickPlaceCanExpert(_Phased):
                 retreat_at.append(self.eef_pos() + np.r_[0, 0, rise])
             return retreat_at[0]
 
-        phases = [self.move(p, yaw, -1.0, tol=0.03) for p in self.via_point(self.eef_pos(), hover)]
-        phases += [self.move(hover, yaw, -1.0, tol=0.015)]
-        phases += self.pause_phase(-1.0)
-        phases += [self.move(grasp, yaw, -1.0, tol=0.006, max_steps=60)]
-        phases += [{"kind": "gripper", "steps": self.grip.close_steps + int(r.integers(0, 8)),
-                    "target": lambda g=grasp: g, "yaw": yaw, "gripper": 1.0}]
+        phases = self.approach_and_grasp(hover, grasp, yaw)
         phases += [self.move(lifted, yaw, 1.0, tol=0.03, max_steps=80)]
         phases += [self.move(p, yaw, 1.0, tol=0.04) for p in self.via_point(lifted, above)]
         phases += [self.move(above, yaw, 1.0, tol=0.015, max_steps=100)]
