@@ -272,14 +272,16 @@ class _Phased(Expert):
         n = self.pause()
         return [{"kind": "pause", "steps": n, "gripper": gripper}] if n else []
 
-    def approach_and_grasp(self, hover: np.ndarray, grasp: np.ndarray, yaw: float) -> list[dict]:
+    def approach_and_grasp(self, hover: np.ndarray, grasp: np.ndarray, yaw: float,
+                           extra_close: tuple[int, int] = (0, 8)) -> list[dict]:
         """To ``hover`` above the object (by a random via-point at times), a pause at times, down
-        to ``grasp`` and the gripper closed there for a varying number of steps."""
+        to ``grasp`` and the gripper closed there for ``close_steps`` plus a number of steps drawn
+        from ``extra_close``."""
         phases = [self.move(p, yaw, -1.0, tol=0.03) for p in self.via_point(self.eef_pos(), hover)]
         phases += [self.move(hover, yaw, -1.0, tol=0.015)]
         phases += self.pause_phase(-1.0)
         phases += [self.move(grasp, yaw, -1.0, tol=0.006, max_steps=60)]
-        phases += [{"kind": "gripper", "steps": self.grip.close_steps + int(self.rng.integers(0, 8)),
+        phases += [{"kind": "gripper", "steps": self.grip.close_steps + int(self.rng.integers(*extra_close)),
                     "target": lambda g=grasp: g, "yaw": yaw, "gripper": 1.0}]
         return phases
 
@@ -593,12 +595,7 @@ class TwoArmTransportExpert(Expert):
         def home() -> np.ndarray:
             return out_at[0] + np.r_[0, -r_home, 0]
         r_home = r.uniform(0.12, 0.2)
-        ph = [arm.move(p, yaw, -1.0, tol=0.03) for p in arm.via_point(arm.eef_pos(), hover)]
-        ph += [arm.move(hover, yaw, -1.0, tol=0.015)]
-        ph += arm.pause_phase(-1.0)
-        ph += [arm.move(grasp, yaw, -1.0, tol=0.006, max_steps=60)]
-        ph += [{"kind": "gripper", "steps": arm.grip.close_steps + int(r.integers(2, 8)),
-                "target": lambda g=grasp: g, "yaw": yaw, "gripper": 1.0}]
+        ph = arm.approach_and_grasp(hover, grasp, yaw, extra_close=(2, 8))
         ph += [arm.move(lifted, yaw, 1.0, tol=0.02, max_steps=60)]
         ph += [arm.move(place, yaw, 1.0, tol=0.02, max_steps=100)]
         ph += [arm.move(down, yaw, 1.0, tol=0.02, max_steps=40)]
@@ -664,12 +661,7 @@ class TwoArmTransportExpert(Expert):
                 rise_at.append(arm.eef_pos() + np.r_[0, 0, r.uniform(0.1, 0.15)])
             return rise_at[0]
 
-        ph = [arm.move(p, yaw, -1.0, tol=0.03) for p in arm.via_point(arm.eef_pos(), hover)]
-        ph += [arm.move(hover, yaw, -1.0, tol=0.015)]
-        ph += arm.pause_phase(-1.0)
-        ph += [arm.move(grasp, yaw, -1.0, tol=0.006, max_steps=60)]
-        ph += [{"kind": "gripper", "steps": arm.grip.close_steps + int(r.integers(0, 8)),
-                "target": lambda g=grasp: g, "yaw": yaw, "gripper": 1.0}]
+        ph = arm.approach_and_grasp(hover, grasp, yaw)
         ph += [arm.move(lifted, yaw, 1.0, tol=0.03, max_steps=60)]
         ph += [arm.move(above, yaw, 1.0, tol=0.02, max_steps=100)]
         ph += [arm.move(drop, yaw, 1.0, tol=0.02, max_steps=40)]
