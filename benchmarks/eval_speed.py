@@ -1,21 +1,25 @@
-"""Evaluation throughput: BC episodes per minute of today's rollout loop against its floor, the
-simulator step plus rendering alone for the same episodes, in the same run.
+"""Evaluation throughput: BC episodes per minute of the rollout loop against the same loop
+rendering every frame (as it did before it rendered only the frames the policy reads) and
+against the simulator alone, for the same episodes, in the same run.
 
-Three loops over the same episode seeds, interleaved episode by episode so that all three see
-the same machine load:
+Four loops over the same episode seeds, interleaved episode by episode so that all see the same
+machine load:
 
 * ``rollout``: :func:`lpstrain.policy.rollout.run_episode` with the plain BC planner of a
   ``small`` policy (random weights: a policy that never succeeds runs every episode to the
-  horizon, so every loop does the same number of steps), two 84 px cameras;
+  horizon, so every loop does the same number of steps), two 84 px cameras, rendered only on
+  the frames a decision reads;
+* ``rollout_every_frame``: the same episodes with both cameras rendered on every frame (the
+  baseline);
 * ``sim+render``: the same env reset with the same seeds and stepped with zero actions for the
-  same number of steps, rendering the same cameras (the floor of any evaluation of an image
-  policy in this simulator);
-* ``sim``: the same without cameras (what the physics alone costs).
+  same number of steps, rendering both cameras every step;
+* ``sim``: the same without cameras (what the physics alone costs: the floor of a loop that
+  renders only what it reads is between the two).
 
     python benchmarks/eval_speed.py [--episodes 3] [--steps 400] [--threads 1]
 
-Reports episodes/min of each, ``rollout / floor`` (1.0 would be a free policy) and where the
-rollout's time goes (policy calls vs env steps).
+Reports episodes/min of each, ``rollout_speedup_vs_every_frame``, ``rollout / sim+render`` and
+where the rollout's time goes (policy calls vs env steps).
 """
 
 from __future__ import annotations
@@ -74,14 +78,23 @@ def main() -> None:
         return out
 
     zero = np.zeros(7, np.float32)
-    times = {"rollout": [], "sim+render": [], "sim": []}
-    steps = {"rollout": [], "sim+render": [], "sim": []}
+    loops = ("rollout", "rollout_every_frame", "sim+render", "sim")
+    times = {k: [] for k in loops}
+    steps = {k: [] for k in loops}
+    policy_by_loop = {"rollout": 0.0, "rollout_every_frame": 0.0}
     for i in range(args.episodes):
         s = episode_seed(args.seed, i)
-        t = time.perf_counter()
-        res = run_episode(env, timed_planner, policy.obs_horizon, s, args.steps, torch.Generator().manual_seed(s))
-        times["rollout"].append(time.perf_counter() - t)
-        steps["rollout"].append(res["length"])
+        for name in ("rollout", "rollout_every_frame"):
+            # every_frame: an observer that reads every camera on every frame makes the loop render
+            # them all, as it did before it rendered only the frames the policy reads
+            observer = (lambda obs, action: None) if name == "rollout_every_frame" else None
+            before = policy_s[0]
+            t = time.perf_counter()
+            res = run_episode(env, timed_planner, policy.obs_horizon, s, args.steps, torch.Generator().manual_seed(s),
+                              observer=observer)
+            times[name].append(time.perf_counter() - t)
+            steps[name].append(res["length"])
+            policy_by_loop[name] += policy_s[0] - before
         for name, e in (("sim+render", env), ("sim", bare)):
             t = time.perf_counter()
             e.reset(seed=s)
@@ -99,8 +112,9 @@ def main() -> None:
         total = sum(times[k])
         out["loops"][k] = {"episodes_per_min": 60.0 * args.episodes / total, "s_per_episode": total / args.episodes,
                            "steps_per_s": sum(steps[k]) / total}
+    out["rollout_speedup_vs_every_frame"] = sum(times["rollout_every_frame"]) / sum(times["rollout"])
     out["rollout_over_floor"] = sum(times["rollout"]) / sum(times["sim+render"])
-    out["rollout_policy_share"] = policy_s[0] / sum(times["rollout"])
+    out["rollout_policy_share"] = policy_by_loop["rollout"] / sum(times["rollout"])
     out["render_share_of_floor"] = 1.0 - sum(times["sim"]) / sum(times["sim+render"])
     print(json.dumps(out, indent=2))
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -299,9 +299,12 @@ class SimEnv:
         self._t = 0
         return self._make_obs(raw_obs)
 
-    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, dict[str, Any]]:
+    def step(self, action: np.ndarray, cameras: Sequence[str] | None = None,
+             ) -> tuple[dict[str, np.ndarray], float, bool, dict[str, Any]]:
         """One control step. ``action``: (7 * arms,) in [-1, 1]. Returns ``(obs, reward, done, info)``;
-        ``done`` is True at the horizon; ``info["success"]`` is the task's success check."""
+        ``done`` is True at the horizon; ``info["success"]`` is the task's success check.
+        ``cameras``: the images to render after this step (default: every camera of the env).
+        Rendering reads the state and changes nothing, so skipping it leaves the episode as it is."""
         a = np.asarray(action, dtype=np.float64).reshape(-1)
         if a.shape[0] != self.raw.action_dim:
             raise LpsError(f"action has {a.shape[0]} dims, {self.task}/{self.robot} takes {self.raw.action_dim}")
@@ -314,7 +317,7 @@ class SimEnv:
         self._t += 1
         info = dict(info)
         info["success"] = self.success()
-        return self._make_obs(raw_obs), float(reward), self._t >= self.horizon, info
+        return self._make_obs(raw_obs, cameras), float(reward), self._t >= self.horizon, info
 
     def success(self) -> bool:
         return bool(self.raw._check_success())
@@ -357,8 +360,11 @@ class SimEnv:
         self._renderer.update_scene(self.raw.sim.data._data, camera=camera)
         return self._renderer.render()
 
-    def _make_obs(self, raw_obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        obs = {f"image_{cam}": self.render(cam) for cam in self.cameras}
+    def _make_obs(self, raw_obs: dict[str, np.ndarray], cameras: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+        if cameras is not None and not set(cameras) <= set(self.cameras):
+            raise LpsError(f"camera {sorted(set(cameras) - set(self.cameras))[0]!r} is not rendered by this env "
+                           f"(it renders {list(self.cameras)})")
+        obs = {f"image_{cam}": self.render(cam) for cam in (self.cameras if cameras is None else cameras)}
         obs["proprio"] = np.concatenate(
             [raw_obs[f"robot{i}_{k}"] for i in range(self.arms) for k in ("eef_pos", "eef_quat", "gripper_qpos")]
         ).astype(np.float32)

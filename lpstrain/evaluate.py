@@ -90,7 +90,8 @@ def resolve_eval(cfg, default_split: str = "dev"):
 
 
 def steering_planner(method: str, cfg, policy, device):
-    """(planner, observer, reset) of a steering method for :func:`rollout_policy`."""
+    """(planner, observer, reset, the cameras the observer reads on every frame) of a steering
+    method for :func:`rollout_policy`."""
     if method not in METHODS or method == "bc":
         raise LpsError(f"unknown steering method {method!r} (valid: {', '.join(METHODS[1:])})")
 
@@ -113,7 +114,7 @@ def steering_planner(method: str, cfg, policy, device):
         steering.generator = gen
         return steering.plan(history)  # the Decision: its plan is executed, its scores captioned on videos
 
-    return plan, observe, steering.reset
+    return plan, observe, steering.reset, [wm.camera]
 
 
 def job_key(cfg, method: str) -> dict[str, Any]:
@@ -150,10 +151,11 @@ def run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int |
     env = make_env_from_dataset(target_spec(cfg), seed=base, cameras=cams, horizon=ec.max_steps)
     try:
         seed_everything(seed)
-        planner, observer, reset = (None, None, None) if method == "bc" else steering_planner(method, cfg, policy, device)
+        planner, observer, reset, observed = ((None, None, None, None) if method == "bc"
+                                              else steering_planner(method, cfg, policy, device))
         return rollout_policy(policy, env, ec.episodes, seed=base, max_steps=ec.max_steps,
                               video_dir=video_dir, videos=ec.videos, planner=planner, observer=observer, on_reset=reset,
-                              desc=f"{method} seed {seed}", position=position)
+                              desc=f"{method} seed {seed}", position=position, observer_cameras=observed)
     finally:
         env.close()
 

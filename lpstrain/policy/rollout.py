@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -70,10 +70,17 @@ def run_episode(
     video_cameras: list[str] | None = None,
     observer: Observer | None = None,
     captions: list[Caption] | None = None,
+    observer_cameras: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """One episode of ``planner`` in ``env`` (a :class:`lpsdata.sim.SimEnv`). Stops at the first
     success. Returns ``{success, length, seed}``; appends video frames to ``frames`` if given
-    (and each frame's :func:`frame_caption` to ``captions``); calls ``observer`` on every frame."""
+    (and each frame's :func:`frame_caption` to ``captions``); calls ``observer`` on every frame.
+
+    Only the frames something reads are rendered: the planner reads the last ``obs_horizon``
+    frames before each decision, so the steps of a plan before those render only
+    ``observer_cameras`` (the images ``observer`` reads on every frame; ``None`` with an observer:
+    all of them). A recorded episode renders every frame. Rendering changes no state: the episode
+    is the same as with every frame rendered."""
     obs = env.reset(seed=seed)
     if observer is not None:
         observer(obs, None)
@@ -97,8 +104,11 @@ def run_episode(
         actions = np.asarray(decision.plan if decision is not None else out)
         if actions.ndim != 2 or len(actions) == 0:
             raise LpsError(f"planner returned actions of shape {actions.shape}; expected (n, A)")
-        for a in actions:
-            obs, _, done, info = env.step(a)
+        # the frames the next decision reads: the last obs_horizon of this plan's steps
+        first_read = len(actions) - obs_horizon
+        for k, a in enumerate(actions):
+            lazy = frames is None and k < first_read and (observer is None or observer_cameras is not None)
+            obs, _, done, info = env.step(a, cameras=list(observer_cameras or ())) if lazy else env.step(a)
             if observer is not None:
                 observer(obs, a)
             history.append(obs)
@@ -134,11 +144,13 @@ def rollout_policy(
     observer: Observer | None = None,
     on_reset: Callable[[], None] | None = None,
     position: int | None = None,
+    observer_cameras: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """``episodes`` closed-loop episodes; episode ``i`` is reset with
     :func:`lpsdata.sim.episode_seed` ``(seed, i)``. Writes mp4s of the first ``videos``
     episodes to ``video_dir`` when given. Returns ``{success_rate, successes, lengths,
-    seeds, episodes}``. ``position``: the progress bar's line, for rollouts run side by side."""
+    seeds, episodes}``. ``position``: the progress bar's line, for rollouts run side by side.
+    ``observer_cameras``: what ``observer`` reads on every frame (see :func:`run_episode`)."""
     if episodes < 1:
         raise LpsError(f"episodes must be >= 1, got {episodes}")
     missing = [c for c in policy.cameras if c not in env.cameras]
@@ -154,7 +166,7 @@ def rollout_policy(
         if on_reset is not None:
             on_reset()
         res = run_episode(env, plan, policy.obs_horizon, s, max_steps, torch.Generator().manual_seed(s),
-                          frames, list(policy.cameras), observer, captions)
+                          frames, list(policy.cameras), observer, captions, observer_cameras)
         successes.append(res["success"])
         lengths.append(res["length"])
         seeds.append(s)
