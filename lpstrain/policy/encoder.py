@@ -150,14 +150,14 @@ class ObsEncoder(nn.Module):
         """uint8 (M, H, W, 3) -> float (M, 3, S, S) in [-1, 1], resized and cropped, in the
         channels-last memory format (the convolutions' fast layout on the CPU)."""
         x = img.permute(0, 3, 1, 2)
-        if x.shape[-2:] != (self.image_size, self.image_size):
-            x = x.float().div_(127.5).sub_(1.0)
+        resize = x.shape[-2:] != (self.image_size, self.image_size)
+        if not resize:
+            # at the stored size the crop comes before the conversion: fewer bytes, the same values
+            x = crop_images(x, self.crop_size, random=self.training, generator=generator, shard=shard)
+        x = x.float().div_(127.5).sub_(1.0)
+        if resize:
             x = F.interpolate(x, size=(self.image_size, self.image_size), mode="bilinear", antialias=True, align_corners=False)
             x = crop_images(x, self.crop_size, random=self.training, generator=generator, shard=shard)
-        else:
-            # at the stored size the crop comes first: a quarter of the bytes to convert, same values
-            x = crop_images(x, self.crop_size, random=self.training, generator=generator, shard=shard)
-            x = x.float().div_(127.5).sub_(1.0)
         return x.contiguous(memory_format=torch.channels_last)
 
     def forward(self, obs: dict[str, torch.Tensor], generator: torch.Generator | None = None,
