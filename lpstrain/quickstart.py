@@ -70,6 +70,11 @@ def run_quickstart(out: str | Path = "runs/quickstart", overrides: list[str] | N
     evaluate(cfg)
     ev = cfg.run_dir("eval")
     log((ev / "results.md").read_text())
+    log(f"What this shows: the whole chain runs and what a small budget gives ({cfg.eval.episodes} x {len(cfg.eval.seeds)} "
+        f"dev episodes per method, a {cfg.world_model.image_size} px world model of deter {cfg.world_model.deter}, "
+        f"{cfg.policy.steps} policy steps). It is not the paper's comparison: BC here has not converged and there is "
+        "one training seed. The protocol's table (BC converged on dev episodes, 3 training seeds, 150 paired test "
+        "episodes per row) is `lps experiment manifests/lift_sim_cpu.yaml` (hours on 2 CPU cores).")
     log(f"done in {(time.time() - t0) / 60:.1f} min. Artifacts:")
     log(f"  store:        {store}   (lps info --store {store})")
     log(f"  runs:         {out / 'runs' / cfg.name}/<stage>/ (config.json, metrics.jsonl + TensorBoard events, checkpoints/)")

@@ -91,14 +91,34 @@ def rows_from_results(results: dict[str, Any], prefix: str = "") -> list[dict[st
     return rows
 
 
-def write_results(results: dict[str, Any], out_dir: Path) -> None:
+def write_results(results: dict[str, Any], out_dir: Path) -> dict[str, Any]:
+    """``results.json``, ``results.md`` and ``success.png`` of one evaluation. Where BC is among
+    the methods, every other method gets its paired comparison against BC over all the
+    evaluation's episodes (``vs_bc``, in the json and as a table with a plain verdict in the md).
+    Returns what was written to ``results.json``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "results.json").write_text(json.dumps(results, indent=2))
-    rows = rows_from_results(results)
-    title = f"{results['task']} ({results['robot']}), {results['experiment']}, {split_title(results)}"
-    (out_dir / "results.md").write_text(f"## {title}\n\n" + results_table(rows, results["task"], "evaluation seeds"))
+    doc = {**results, "methods": {m: dict(r) for m, r in results["methods"].items()}}
+    rows = rows_from_results(doc)
+    unpaired = []
+    if "bc" in doc["methods"]:
+        bc = episode_outcomes(doc, "bc", doc.get("train_seed", 0))
+        for row in rows:
+            if row["method"] == "bc":
+                continue
+            eps = episode_outcomes(doc, row["method"], doc.get("train_seed", 0))
+            if set(eps) != set(bc):  # e.g. results kept from runs with other episode counts
+                unpaired.append(f"{row['label']} and BC were not evaluated on the same episodes: no paired comparison.")
+                continue
+            row["vs_bc"] = paired_against(eps, bc, row["label"])
+            doc["methods"][row["method"]]["vs_bc"] = row["vs_bc"]
+    (out_dir / "results.json").write_text(json.dumps(doc, indent=2))
+    title = f"{doc['task']} ({doc['robot']}), {doc['experiment']}, {split_title(doc)}"
+    md = [f"## {title}", "", results_table(rows, doc["task"], "evaluation seeds"), *paired_markdown(rows, doc.get("split")),
+          *unpaired]
+    (out_dir / "results.md").write_text("\n".join(md))
     plot_rows(rows, out_dir / "success.png", title)
+    return doc
 
 
 # ---------------------------------------------------------------------------- experiment
@@ -143,6 +163,33 @@ def paired_against(rows_eps: dict[tuple, tuple[bool, int]], bc_eps: dict[tuple, 
             "ci_level": boot["level"], "bootstrap": {"resamples": boot["resamples"], "seed": boot["seed"]},
             "mcnemar_p": mc["p"], "method_only": mc["a_only"], "bc_only": mc["b_only"], "both": mc["both"],
             "neither": mc["neither"]}
+
+
+def paired_verdict(c: dict[str, Any], label: str) -> str:
+    """One plain sentence on what a :func:`paired_against` comparison can show."""
+    lo, hi = 100 * c["ci_low"], 100 * c["ci_high"]
+    ci = f"the 95% paired interval of the difference is [{lo:+.1f}, {hi:+.1f}] points, McNemar p = {c['mcnemar_p']:.3g}"
+    if lo > 0 or hi < 0:
+        return f"{label} is {'above' if lo > 0 else 'below'} BC on these {c['pairs']} paired episodes: {ci}, which excludes 0."
+    return (f"These {c['pairs']} paired episodes cannot tell {label} from BC: {ci}, which includes 0 "
+            f"({c['method_only']} episodes only {label} solved, {c['bc_only']} only BC).")
+
+
+def paired_markdown(rows: list[dict[str, Any]], split: str | None) -> list[str]:
+    """The "against BC" table and verdicts of the rows that carry ``vs_bc`` (none: no lines)."""
+    cmp = [r for r in rows if "vs_bc" in r]
+    if not cmp:
+        return []
+    out = [f"### Against BC, paired over all {split or 'evaluation'} episodes", "",
+           "| Method | success − BC (points) | 95% paired bootstrap interval | McNemar exact p | method-only / BC-only | pairs |",
+           "|---|---|---|---|---|---|"]
+    for r in cmp:
+        c = r["vs_bc"]
+        out.append(f"| {r['label']} | {100 * c['diff']:+.1f} | [{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] "
+                   f"| {c['mcnemar_p']:.3g} | {c['method_only']} / {c['bc_only']} | {c['pairs']} |")
+    out += ["", *(f"- {paired_verdict(r['vs_bc'], r['label'])}" for r in cmp), "",
+            f"Bootstrap: {BOOTSTRAP_RESAMPLES} resamples of the paired episodes, seed {BOOTSTRAP_SEED}.", ""]
+    return out
 
 
 def experiment_rows(evals: list[tuple[Any, dict[str, Any]]]) -> list[dict[str, Any]]:
@@ -211,16 +258,7 @@ def experiment_markdown(rows: list[dict[str, Any]], name: str, task: str) -> str
            f"Success on the **{split}** split; ± is the standard deviation over training seeds; each row's "
            f"episodes are the same for every method (paired).", "",
            results_table(rows, task, "training seeds")]
-    cmp = [r for r in rows if "vs_bc" in r]
-    if cmp:
-        out += [f"### Against BC, paired over all {split} episodes", "",
-                "| Method | success − BC (points) | 95% paired bootstrap interval | McNemar exact p | method-only / BC-only | pairs |",
-                "|---|---|---|---|---|---|"]
-        for r in cmp:
-            c = r["vs_bc"]
-            out.append(f"| {r['label']} | {100 * c['diff']:+.1f} | [{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] "
-                       f"| {c['mcnemar_p']:.3g} | {c['method_only']} / {c['bc_only']} | {c['pairs']} |")
-        out.append(f"\nBootstrap: {BOOTSTRAP_RESAMPLES} resamples of the paired episodes, seed {BOOTSTRAP_SEED}.\n")
+    out += paired_markdown(rows, split)
     pol = [r for r in rows if r["policy"] and r["method"] == "bc"]
     if pol:
         out += ["### Policy checkpoints, chosen on dev episodes", "",

@@ -75,9 +75,12 @@ value:
   log_every: 25
   ckpt_every: 100
 eval:
+  # 3 evaluation seeds x 10 dev episodes = 30 paired episodes per method: enough for the paired
+  # interval against BC to say whether a gap of the size seen is more than chance, not for a
+  # result (manifests/lift_sim_cpu.yaml is the protocol's table)
   methods: [bc, lps]
   episodes: 10
-  seeds: [0]
+  seeds: [0, 1, 2]
   num_plans: 16
   execute_steps: 16
   max_steps: 150

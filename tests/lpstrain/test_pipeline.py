@@ -53,6 +53,9 @@ def test_quickstart_chain_writes_every_artifact(quickstart):
     table = (ev / "results.md").read_text()
     assert "| BC (Diffusion Policy) |" in table and "| LPS |" in table
     assert any("| LPS |" in line for line in lines)  # the table is printed
+    assert "cannot tell LPS from BC" in table or "LPS is " in table  # with its paired verdict
+    assert res["methods"]["lps"]["vs_bc"]["pairs"] == 1
+    assert any(line.startswith("What this shows") and "lift_sim_cpu.yaml" in line for line in lines)
     assert (ev / "success.png").stat().st_size > 1000
     videos = sorted(str(p.relative_to(ev / "videos").parent) for p in (ev / "videos").rglob("episode_000_*.mp4"))
     assert videos == ["bc_seed0", "lps_seed0"]

@@ -318,6 +318,44 @@ def test_experiment_report_statistics(tmp_path):
         write_experiment(evals, tmp_path / "exp2", manifest=str(m), name="g", task="Lift_Panda")
 
 
+def test_eval_results_pair_each_method_with_bc_and_say_what_they_show(tmp_path):
+    from lpstrain.report import write_results
+    from lpstrain.significance import mcnemar_exact, paired_bootstrap
+
+    bc = {0: [True, False, False, False, False], 1: [False, True, False, False, False]}
+    lps = {0: [True, True, True, False, True], 1: [True, True, True, True, False]}  # 7 LPS-only, 0 BC-only
+    same = {0: list(bc[0]), 1: list(bc[1])}
+    results = {"experiment": "e", "task": "Lift", "robot": "Panda", "split": "dev", "max_steps": 400, "train_seed": 0,
+               "episodes_per_seed": 5, "seeds": [0, 1], "methods": {}}
+    for name, o in (("bc", bc), ("lps", lps), ("vanilla", same)):
+        per, _ = _eval_result(o, "dev")
+        rates = [per[str(k)]["success_rate"] for k in (0, 1)]
+        results["methods"][name] = {"per_seed": per, "mean": float(np.mean(rates)), "std": float(np.std(rates))}
+    doc = write_results(results, tmp_path)
+    assert "vs_bc" not in results["methods"]["lps"]  # the caller's dict is left as it was
+    c = doc["methods"]["lps"]["vs_bc"]
+    a, b = lps[0] + lps[1], bc[0] + bc[1]
+    boot = paired_bootstrap(a, b, resamples=10000, seed=0)
+    assert c["pairs"] == 10 and (c["method_only"], c["bc_only"]) == (6, 0)
+    assert c["mcnemar_p"] == mcnemar_exact(a, b)["p"] and (c["ci_low"], c["ci_high"]) == (boot["low"], boot["high"])
+    assert "vs_bc" not in doc["methods"]["bc"] and doc["methods"]["vanilla"]["vs_bc"]["diff"] == 0
+    assert json.loads((tmp_path / "results.json").read_text())["methods"]["lps"]["vs_bc"] == c
+    md = (tmp_path / "results.md").read_text()
+    assert "### Against BC, paired over all dev episodes" in md
+    assert f"- LPS is above BC on these 10 paired episodes: the 95% paired interval of the difference is " \
+           f"[{100 * boot['low']:+.1f}, {100 * boot['high']:+.1f}] points" in md
+    assert "- These 10 paired episodes cannot tell LPS, vanilla value from BC" in md
+    # results of other episodes are not paired, and the table says so
+    results["methods"]["vanilla"]["per_seed"]["1"]["seeds"][0] += 1
+    doc = write_results(results, tmp_path / "other")
+    assert "vs_bc" not in doc["methods"]["vanilla"] and "vs_bc" in doc["methods"]["lps"]
+    assert "LPS, vanilla value and BC were not evaluated on the same episodes" in (tmp_path / "other" / "results.md").read_text()
+    # without BC there is nothing to pair with
+    del results["methods"]["bc"]
+    doc = write_results(results, tmp_path / "nobc")
+    assert "vs_bc" not in doc["methods"]["lps"] and "Against BC" not in (tmp_path / "nobc" / "results.md").read_text()
+
+
 # ---------------------------------------------------------------------------- one command (sim)
 @pytest.fixture(scope="module")
 def tiny_experiment(tmp_path_factory):
