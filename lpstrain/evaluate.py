@@ -30,6 +30,7 @@ baseline's rollouts: steering methods only swap in their planner and observer.
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 from typing import Any
@@ -40,7 +41,7 @@ import torch
 from lpsdata.errors import LpsError
 from lpsdata.sim import EVAL_HORIZON, make_env_from_dataset
 from lpstrain.data import target_spec
-from lpstrain.policy.rollout import rollout_policy
+from lpstrain.policy.rollout import BatchPlanner, EnvPool, rollout_batched, rollout_policy
 from lpstrain.report import write_results
 from lpstrain.runs import find_checkpoint, resolve_device, seed_everything
 from lpstrain.significance import steps_to_success
@@ -89,32 +90,64 @@ def resolve_eval(cfg, default_split: str = "dev"):
     return cfg
 
 
-def steering_planner(method: str, cfg, policy, device):
-    """(planner, observer, reset, the cameras the observer reads on every frame) of a steering
-    method for :func:`rollout_policy`."""
+def load_steering(method: str, cfg, policy, device) -> Steering:
+    """The :class:`lpstrain.steering.Steering` planner of a steering method: its finetuned world
+    model and value checkpoints around ``policy``, with the ``eval`` planner settings."""
     if method not in METHODS or method == "bc":
         raise LpsError(f"unknown steering method {method!r} (valid: {', '.join(METHODS[1:])})")
 
     loaded_wm = load_checkpoint(require_done(cfg, "finetune"), "world_model", device)
     loaded_value = load_checkpoint(require_done(cfg, value_run_name(method)), "value", device)
-    wm = loaded_wm.model
     ec = cfg.eval
     # start states filtered as the value's training filtered them (older checkpoints: 4 frames)
     context = loaded_value.meta.get("context", 4) if ec.filter == "context" else None
-    steering = Steering(wm, loaded_wm.normalizer, policy, loaded_value.model, num_plans=ec.num_plans, horizon=ec.execute_steps,
-                        weighting=ec.weighting, discount=ec.score_discount, context=context)
-    cam = f"image_{wm.camera}"
+    return Steering(loaded_wm.model, loaded_wm.normalizer, policy, loaded_value.model, num_plans=ec.num_plans,
+                    horizon=ec.execute_steps, weighting=ec.weighting, discount=ec.score_discount, context=context)
+
+
+def _wm_image(obs: dict[str, np.ndarray], camera: str) -> np.ndarray:
+    if f"image_{camera}" not in obs:
+        raise LpsError(f"the world model sees camera {camera!r}, which the evaluation env does not render")
+    return obs[f"image_{camera}"]
+
+
+def steering_planner(method: str, cfg, policy, device):
+    """(planner, observer, reset, the cameras the observer reads on every frame) of a steering
+    method for :func:`rollout_policy`."""
+    steering = load_steering(method, cfg, policy, device)
+    cam = steering.wm.camera
 
     def observe(obs: dict[str, np.ndarray], action: np.ndarray | None) -> None:
-        if cam not in obs:
-            raise LpsError(f"the world model sees camera {wm.camera!r}, which the evaluation env does not render")
-        steering.observe(obs[cam], action)
+        steering.observe(_wm_image(obs, cam), action)
 
     def plan(history: dict[str, np.ndarray], gen: torch.Generator):
         steering.generator = gen
         return steering.plan(history)  # the Decision: its plan is executed, its scores captioned on videos
 
-    return plan, observe, steering.reset, [wm.camera]
+    return plan, observe, steering.reset, [cam]
+
+
+class SteeringBatchPlanner(BatchPlanner):
+    """A steering method over the envs of a batched evaluation
+    (:func:`lpstrain.policy.rollout.rollout_batched`): one :class:`lpstrain.steering.Track` per
+    env, every waiting env's decision in one :meth:`lpstrain.steering.Steering.plan_many` call."""
+
+    observes = True
+
+    def __init__(self, steering: Steering):
+        super().__init__(steering.policy)
+        self.steering = steering
+        self.observer_cameras = [steering.wm.camera]
+        self.tracks: dict[int, Any] = {}
+
+    def start(self, slot: int) -> None:
+        self.tracks[slot] = self.steering.new_track()
+
+    def observe(self, slot: int, obs: dict[str, np.ndarray], action: np.ndarray | None) -> None:
+        self.steering.observe(_wm_image(obs, self.steering.wm.camera), action, self.tracks[slot])
+
+    def plan(self, slots, histories, generators):
+        return self.steering.plan_many(histories, generators, [self.tracks[s] for s in slots])
 
 
 def job_key(cfg, method: str) -> dict[str, Any]:
@@ -122,7 +155,7 @@ def job_key(cfg, method: str) -> dict[str, Any]:
     the checkpoints it loads (path, size and modification time of their weights)."""
     import dataclasses
 
-    skip = {"methods", "seeds", "workers"} | (STEERING_SETTINGS if method == "bc" else set())
+    skip = {"methods", "seeds", "workers", "envs"} | (STEERING_SETTINGS if method == "bc" else set())
     settings = {k: v for k, v in dataclasses.asdict(cfg.eval).items() if k not in skip}
     stages = ["policy"] if method == "bc" else ["policy", "finetune", value_run_name(method)]
     ckpts = {}
@@ -136,7 +169,9 @@ def job_key(cfg, method: str) -> dict[str, Any]:
 
 def run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int | None = None,
             threads: int | None = None) -> dict[str, Any]:
-    """The episodes of one method at one evaluation seed, in a simulator of its own."""
+    """The episodes of one method at one evaluation seed: in a simulator of its own, or with
+    ``eval.envs`` > 1 in that many simulator processes with the policy (and the steering
+    planner) batched across them in this process (the same episodes and results)."""
     if threads:
         torch.set_num_threads(threads)
     ec = cfg.eval
@@ -146,16 +181,25 @@ def run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int |
     if ec.split is None or ec.max_steps is None:
         raise LpsError("run_job needs a config from resolve_eval (a concrete eval.split and eval.max_steps)")
     base = split_base_seed(ec.split, seed)
+    desc = f"{method} seed {seed}"
     # the scene is built from the episodes' base seed, not the training seed: every training
     # seed and method meets the same episodes
-    env = make_env_from_dataset(target_spec(cfg), seed=base, cameras=cams, horizon=ec.max_steps)
+    make = functools.partial(make_env_from_dataset, target_spec(cfg), seed=base, cameras=cams, horizon=ec.max_steps)
+    envs = min(ec.envs, ec.episodes)
+    if envs > 1:
+        with EnvPool(make, envs) as pool:
+            seed_everything(seed)
+            planner = None if method == "bc" else SteeringBatchPlanner(load_steering(method, cfg, policy, device))
+            return rollout_batched(policy, pool, ec.episodes, seed=base, max_steps=ec.max_steps, video_dir=video_dir,
+                                   videos=ec.videos, planner=planner, desc=desc, position=position)
+    env = make()
     try:
         seed_everything(seed)
         planner, observer, reset, observed = ((None, None, None, None) if method == "bc"
                                               else steering_planner(method, cfg, policy, device))
         return rollout_policy(policy, env, ec.episodes, seed=base, max_steps=ec.max_steps,
                               video_dir=video_dir, videos=ec.videos, planner=planner, observer=observer, on_reset=reset,
-                              desc=f"{method} seed {seed}", position=position, observer_cameras=observed)
+                              desc=desc, position=position, observer_cameras=observed)
     finally:
         env.close()
 
@@ -179,6 +223,8 @@ def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> di
             raise LpsError(f"eval.methods: unknown method {m!r} (valid: {', '.join(METHODS)})")
     if ec.workers < 1:
         raise LpsError(f"eval.workers must be >= 1, got {ec.workers}")
+    if ec.envs < 1:
+        raise LpsError(f"eval.envs must be >= 1, got {ec.envs}")
     out_dir = Path(out_dir or cfg.run_dir("eval"))
     cache = out_dir / "per_seed"
     done: dict[tuple[str, int], dict[str, Any]] = {}

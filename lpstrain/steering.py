@@ -51,6 +51,15 @@ class Decision:
     """(B, h, A) every sampled plan."""
 
 
+class Track:
+    """One episode's filtering state: the posterior ``state`` (1, ...) of the frames seen, or the
+    last ``context`` frames it is filtered from when a plan needs it."""
+
+    def __init__(self, context: int | None):
+        self.state: dict | None = None
+        self.frames: collections.deque = collections.deque(maxlen=context or 1)
+
+
 class Steering:
     """The LPS planner around a trained world model, policy and value function.
 
@@ -64,6 +73,11 @@ class Steering:
         weighting / discount: how state values become a plan's score.
         context: frames the start state is filtered from (the value's training context,
             ``meta["context"]`` of its checkpoint); ``None``: every frame of the episode.
+
+    :meth:`observe` / :meth:`plan` steer one episode; several episodes (a batched evaluation)
+    each keep a :class:`Track` (:meth:`new_track`) and :meth:`plan_many` decides for all of
+    them at once: the same decisions, with every episode's ``N x B`` plans sampled in one
+    policy call and imagined in one world-model call.
     """
 
     def __init__(self, wm, normalizer, policy, value, num_plans: int = 64, horizon: int = 16,
@@ -77,65 +91,101 @@ class Steering:
         self.num_plans, self.horizon, self.context = num_plans, horizon, context
         self.weights = plan_weights(horizon, weighting, discount).to(wm.device)
         self.generator = generator
-        self.state = None
-        self._frames: collections.deque = collections.deque(maxlen=context or 1)
+        self.track = self.new_track()
+
+    @property
+    def state(self) -> dict | None:
+        """The posterior state of :meth:`observe`'s episode (None until a plan filtered it)."""
+        return self.track.state
+
+    def new_track(self) -> Track:
+        return Track(self.context)
 
     def reset(self) -> None:
-        self.state = None
-        self._frames.clear()
+        self.track = self.new_track()
 
     @torch.no_grad()
-    def observe(self, image: np.ndarray, action: np.ndarray | None) -> None:
+    def observe(self, image: np.ndarray, action: np.ndarray | None, track: Track | None = None) -> None:
         """See one frame: ``image`` (H, W, 3) uint8 seen after executing ``action`` (None at
-        the first frame of an episode)."""
+        the first frame of an episode), in ``track`` (default: this planner's own episode)."""
+        track = track or self.track
         dev = self.wm.device
         img = torch.as_tensor(np.ascontiguousarray(image), device=dev)[None]
-        if self.state is None and not self._frames:
+        if track.state is None and not track.frames:
             prev = None
         else:
             if action is None:
                 raise ValueError("observe() needs the executed action after the first frame")
             prev = self.normalizer.normalize(torch.as_tensor(action, dtype=torch.float32, device=dev)[None]).clamp(-1, 1)
         if self.context is None:
-            self.state = self._filter(self.state, [(img, prev)])
+            track.state = self._filter(track.state, [(img, prev)])
         else:  # filtered when a plan is needed, from the last `context` frames
-            self._frames.append((img, prev))
-            self.state = None
+            track.frames.append((img, prev))
+            track.state = None
 
     def _filter(self, state, frames) -> dict:
-        """Filter frames ``[(image (1, H, W, 3), action before it or None)]`` from ``state``
-        (None: the initial state, the first frame's action counting as zero)."""
+        """Filter frames ``[(image (n, H, W, 3), action before it (n, A) or None)]`` of ``n``
+        episodes from ``state`` (None: the initial state, the first frame's action counting as
+        zero)."""
         dev = self.wm.device
         for img, prev in frames:
             first = state is None
             if first:
-                state = self.wm.initial(1)
+                state = self.wm.initial(img.shape[0])
             if first or prev is None:
-                prev = torch.zeros(1, self.wm.action_dim, device=dev)
-            state = self.wm.obs_step(state, prev, img, torch.tensor([first], device=dev), sample=False)
+                prev = torch.zeros(img.shape[0], self.wm.action_dim, device=dev)
+            state = self.wm.obs_step(state, prev, img, torch.full((img.shape[0],), first, device=dev), sample=False)
         return state
 
+    def _start_states(self, tracks: list[Track]) -> dict:
+        """The start states (N, ...) of ``tracks``; those filtered from their last frames are
+        filtered together, one batch per number of frames."""
+        todo = [t for t in tracks if t.state is None and t.frames]
+        for n in sorted({len(t.frames) for t in todo}):
+            group = [t for t in todo if len(t.frames) == n]
+            zero = torch.zeros(1, self.wm.action_dim, device=self.wm.device)
+            frames = [(torch.cat([t.frames[k][0] for t in group]),
+                       torch.cat([zero if t.frames[k][1] is None else t.frames[k][1] for t in group]))
+                      for k in range(n)]
+            state = self._filter(None, frames)
+            for i, t in enumerate(group):
+                t.state = {k: v[i : i + 1] for k, v in state.items()}
+        if any(t.state is None for t in tracks):
+            raise RuntimeError("observe() the current frame before planning")
+        return {k: torch.cat([t.state[k] for t in tracks]) for k in tracks[0].state}
+
     @torch.no_grad()
-    def score(self, plans: Tensor) -> Tensor:
-        """(B, h, A) plans in dataset units -> (B,) scores, all imagined in one batched call."""
-        B = plans.shape[0]
-        start = {k: v.expand(B, *v.shape[1:]) for k, v in self.state.items()}
+    def score(self, plans: Tensor, start: dict | None = None) -> Tensor:
+        """(N * B, h, A) plans in dataset units -> (N * B,) scores, all imagined in one batched
+        call: rows ``i * B .. (i + 1) * B - 1`` from start state ``i`` of ``start`` (N, ...)
+        (default: :meth:`observe`'s episode, N = 1)."""
+        start = self.state if start is None else start
+        per_start = plans.shape[0] // next(iter(start.values())).shape[0]
+        start = {k: v.repeat_interleave(per_start, dim=0) for k, v in start.items()}
         acts = self.normalizer.normalize(plans.float()).clamp(-1, 1)
         states = self.wm.imagine(start, acts, sample=False)
-        values = self.value(self.wm.feature(states).float())  # (B, h)
+        values = self.value(self.wm.feature(states).float())  # (N * B, h)
         return (values * self.weights).sum(-1)
 
     @torch.no_grad()
     def plan(self, obs: dict[str, np.ndarray | Tensor]) -> Decision:
         """``obs``: the policy's observation history (``image_<cam>`` (To, H, W, 3), ``proprio``
         (To, P)). Requires :meth:`observe` to have seen the current frame."""
-        if self.state is None and self._frames:
-            self.state = self._filter(None, list(self._frames))
-        if self.state is None:
-            raise RuntimeError("observe() the current frame before planning")
+        return self.plan_many([obs], [self.generator], [self.track])[0]
+
+    @torch.no_grad()
+    def plan_many(self, obs: list[dict[str, np.ndarray | Tensor]], generators: list[torch.Generator | None],
+                  tracks: list[Track]) -> list[Decision]:
+        """One decision per episode: its observation history (as :meth:`plan` takes it), the
+        generator its plans' noise is drawn from, its :class:`Track`. The ``N x B`` plans are
+        sampled in one policy call and imagined in one world-model call."""
+        start = self._start_states(tracks)
         dev = self.wm.device
-        batch = {k: torch.as_tensor(np.ascontiguousarray(v), device=dev)[None] for k, v in obs.items()}
-        plans = self.policy.sample(batch, num_samples=self.num_plans, generator=self.generator)[:, : self.horizon]
-        scores = self.score(plans)
-        best = int(scores.argmax())
-        return Decision(plans[best].cpu().numpy(), scores.cpu().numpy(), best, plans.cpu().numpy())
+        batch = {k: torch.stack([torch.as_tensor(np.ascontiguousarray(o[k]), device=dev) for o in obs]) for k in obs[0]}
+        gens = generators if all(g is not None for g in generators) else None
+        plans = self.policy.sample(batch, num_samples=self.num_plans, generator=gens)[:, : self.horizon]
+        scores = self.score(plans, start).view(len(tracks), self.num_plans)
+        best = scores.argmax(-1)
+        plans = plans.view(len(tracks), self.num_plans, *plans.shape[1:])
+        return [Decision(plans[i, best[i]].cpu().numpy(), scores[i].cpu().numpy(), int(best[i]), plans[i].cpu().numpy())
+                for i in range(len(tracks))]

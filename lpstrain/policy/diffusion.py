@@ -9,7 +9,7 @@ DDIM (eta = 0) on ``S`` evenly spaced steps; the predicted clean sample is clipp
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -68,6 +68,17 @@ def ddpm_loss(
     return F.mse_loss(pred.float(), noise.float())
 
 
+def per_generator_noise(generators: Sequence[torch.Generator], shape: tuple[int, ...]) -> torch.Tensor:
+    """Gaussian noise of ``shape`` whose ``len(generators)`` blocks of rows are each drawn from
+    their own generator (on the generator's device)."""
+    n = len(generators)
+    if n == 0 or shape[0] % n:
+        raise ValueError(f"{shape[0]} noise rows do not split over {n} generators")
+    rows = shape[0] // n
+    return torch.cat([torch.randn((rows, *shape[1:]), generator=g, device=g.device).to(generators[0].device)
+                      for g in generators])
+
+
 @torch.no_grad()
 def ddim_sample(
     model: Callable[[torch.Tensor, torch.Tensor, torch.Tensor], torch.Tensor],
@@ -75,7 +86,7 @@ def ddim_sample(
     cond: torch.Tensor,
     shape: tuple[int, ...],
     num_inference_steps: int,
-    generator: torch.Generator | None = None,
+    generator: torch.Generator | Sequence[torch.Generator] | None = None,
     clip: float = 1.0,
     shard: Shard | None = None,
 ) -> torch.Tensor:
@@ -84,11 +95,16 @@ def ddim_sample(
 
     Only the initial noise is random, so a seeded ``generator`` makes samples reproducible and
     different noise rows give different samples (under ``shard``: the rows of this block of a
-    global batch)."""
+    global batch). A sequence of generators (one per block of ``shape[0] / len`` rows, e.g. one
+    per episode of a batched evaluation) draws each block from its own generator, as that
+    block alone would draw it."""
     dev = cond.device
-    gdev = generator.device if generator is not None else dev
-    x = draw_rows(lambda m: torch.randn((m, *shape[1:]), generator=generator, device=gdev), shape[0], shard)
-    x = x.to(dev, cond.dtype)
+    if isinstance(generator, Sequence):
+        x = per_generator_noise(generator, shape).to(dev, cond.dtype)
+    else:
+        gdev = generator.device if generator is not None else dev
+        x = draw_rows(lambda m: torch.randn((m, *shape[1:]), generator=generator, device=gdev), shape[0], shard)
+        x = x.to(dev, cond.dtype)
     abar = schedule.alphas_cumprod
     steps = schedule.ddim_timesteps(num_inference_steps)
     ratio = schedule.num_steps // len(steps)

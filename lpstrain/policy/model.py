@@ -10,6 +10,7 @@ Actions go in and come out in the dataset's units; inside, they are min/max norm
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -154,17 +155,21 @@ class DiffusionPolicy(nn.Module):
 
     # ------------------------------------------------------------------ inference
     @torch.no_grad()
-    def sample_from_cond(self, cond: torch.Tensor, num_samples: int = 1, generator: torch.Generator | None = None,
+    def sample_from_cond(self, cond: torch.Tensor, num_samples: int = 1,
+                         generator: torch.Generator | Sequence[torch.Generator] | None = None,
                          shard: Shard | None = None) -> torch.Tensor:
         """cond (N, C) -> (N * num_samples, pred_horizon, A) actions in dataset units; rows
-        ``i * B .. (i + 1) * B - 1`` belong to observation ``i``."""
+        ``i * B .. (i + 1) * B - 1`` belong to observation ``i``. ``generator``: one, or one per
+        observation (row block ``i`` drawn from generator ``i``, as observation ``i`` alone
+        would draw it: a batched evaluation keeps each episode's noise stream)."""
         # each condition row is passed once: the UNet shares it over its num_samples rows
         x = ddim_sample(self.unet, self.schedule, cond, (cond.shape[0] * num_samples, self.pred_horizon, self.action_dim),
                         self.cfg.inference_steps, generator, shard=shard)
         return self.unnormalize_action(x)
 
     @torch.no_grad()
-    def sample(self, obs: dict[str, Any], num_samples: int = 1, generator: torch.Generator | None = None,
+    def sample(self, obs: dict[str, Any], num_samples: int = 1,
+               generator: torch.Generator | Sequence[torch.Generator] | None = None,
                shard: Shard | None = None) -> torch.Tensor:
         """``num_samples`` plans per observation in one batched DDIM loop; the observation is
         encoded once. Returns (N * B, pred_horizon, A) in dataset units ((B, 16, A) for one

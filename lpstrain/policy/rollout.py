@@ -59,6 +59,35 @@ def frame_caption(step: int, max_steps: int, decision: "Decision | None", decisi
     return lines, sc, int(decision.best)
 
 
+def plan_actions(out: "np.ndarray | Decision") -> np.ndarray:
+    """A planner's output -> the (n, A) actions to execute (a steering decision's ``plan``)."""
+    actions = np.asarray(out.plan if hasattr(out, "plan") else out)
+    if actions.ndim != 2 or len(actions) == 0:
+        raise LpsError(f"planner returned actions of shape {actions.shape}; expected (n, A)")
+    return actions
+
+
+def step_cameras(n: int, obs_horizon: int, recording: bool, observed: bool,
+                 observer_cameras: Sequence[str] | None) -> list[list[str] | None]:
+    """The cameras to render after each of a plan's ``n`` steps (``None``: every camera of the
+    env). The next decision reads the last ``obs_horizon`` frames of the plan, a recorded
+    episode every frame, an observer every frame's ``observer_cameras`` (``None``: all)."""
+    first_read = n - obs_horizon
+    lazy = not recording and (not observed or observer_cameras is not None)
+    return [list(observer_cameras or ()) if lazy and k < first_read else None for k in range(n)]
+
+
+def write_episode_video(frames: list[np.ndarray], captions: list[Caption], video_dir: str | Path, desc: str,
+                        index: int, success: bool, length: int) -> None:
+    """``episode_<index>_<outcome>.mp4`` of an episode's frames under their captions."""
+    outcome = f"success at step {length}" if success else "fail"
+    head = f"{desc}   episode {index}   {outcome}"
+    strip = any(c[1] is not None for c in captions)
+    write_video((caption_frame(f, [head, *lines], scores=sc, chosen=best, score_strip=strip)
+                 for f, (lines, sc, best) in zip(frames, captions)),
+                Path(video_dir) / f"episode_{index:03d}_{'success' if success else 'fail'}.mp4", fps=20)
+
+
 def run_episode(
     env: Any,
     planner: Planner,
@@ -101,14 +130,10 @@ def run_episode(
         out = planner(stack_history(history), gen)
         decision = out if hasattr(out, "plan") else None
         decisions += 1
-        actions = np.asarray(decision.plan if decision is not None else out)
-        if actions.ndim != 2 or len(actions) == 0:
-            raise LpsError(f"planner returned actions of shape {actions.shape}; expected (n, A)")
-        # the frames the next decision reads: the last obs_horizon of this plan's steps
-        first_read = len(actions) - obs_horizon
+        actions = plan_actions(out)
+        cams = step_cameras(len(actions), obs_horizon, frames is not None, observer is not None, observer_cameras)
         for k, a in enumerate(actions):
-            lazy = frames is None and k < first_read and (observer is None or observer_cameras is not None)
-            obs, _, done, info = env.step(a, cameras=list(observer_cameras or ())) if lazy else env.step(a)
+            obs, _, done, info = env.step(a, cameras=cams[k])
             if observer is not None:
                 observer(obs, a)
             history.append(obs)
@@ -171,12 +196,7 @@ def rollout_policy(
         lengths.append(res["length"])
         seeds.append(s)
         if frames:
-            outcome = f"success at step {res['length']}" if res["success"] else "fail"
-            head = f"{desc}   episode {i}   {outcome}"
-            strip = any(c[1] is not None for c in captions)
-            write_video((caption_frame(f, [head, *lines], scores=sc, chosen=best, score_strip=strip)
-                         for f, (lines, sc, best) in zip(frames, captions)),
-                        Path(video_dir) / f"episode_{i:03d}_{'success' if res['success'] else 'fail'}.mp4", fps=20)
+            write_episode_video(frames, captions, video_dir, desc, i, res["success"], res["length"])
         bar.set_postfix(success=f"{sum(successes)}/{len(successes)}")
     return {
         "success_rate": float(np.mean(successes)),
@@ -224,3 +244,276 @@ def rollout_run(
         Path(out).parent.mkdir(parents=True, exist_ok=True)
         Path(out).write_text(json.dumps(res, indent=2))
     return res
+
+
+# ---------------------------------------------------------------------------- batched episodes
+def _sim_worker(conn, make: Callable[[], Any]) -> None:
+    """A simulator process: builds its env with ``make()`` and serves the parent's requests
+    ``("reset", seed) -> (obs, success)``, ``("run", actions (n, A), cameras per step) ->
+    (obs of each step executed, success, done)`` (stops after the first success or the
+    horizon) and ``("close",)``. An exception goes back as ``("error", traceback)``."""
+    import os
+    import traceback
+
+    os.environ["OMP_NUM_THREADS"] = "1"
+    torch.set_num_threads(1)
+    env = None
+    try:
+        env = make()
+        conn.send(("ready", list(env.cameras)))
+        while True:
+            msg = conn.recv()
+            if msg[0] == "close":
+                break
+            if msg[0] == "reset":
+                obs = env.reset(seed=msg[1])
+                conn.send(("ok", (obs, bool(env.success()))))
+            elif msg[0] == "run":
+                out, success, done = [], False, False
+                for a, cams in zip(msg[1], msg[2]):
+                    obs, _, done, info = env.step(a, cameras=cams)
+                    out.append(obs)
+                    success = bool(info.get("success", env.success()))
+                    if success or done:
+                        break
+                conn.send(("ok", (out, success, done)))
+            else:
+                raise ValueError(f"unknown request {msg[0]!r}")
+    except (EOFError, KeyboardInterrupt):
+        pass
+    except BaseException:
+        conn.send(("error", traceback.format_exc()))
+    finally:
+        if env is not None:
+            env.close()
+        conn.close()
+
+
+class EnvPool:
+    """``n`` simulator processes (spawned, one thread each), each with its own env built by
+    ``make()`` (a picklable callable, e.g. a ``functools.partial`` of
+    :func:`lpsdata.sim.make_env_from_dataset`). The parent sends requests to env ``i`` and
+    waits for the replies of several at once, so the envs step side by side while it works."""
+
+    def __init__(self, make: Callable[[], Any], n: int):
+        import multiprocessing as mp
+
+        if n < 1:
+            raise LpsError(f"an env pool needs at least one env, got {n}")
+        ctx = mp.get_context("spawn")
+        self.conns, self.procs = [], []
+        try:
+            for _ in range(n):
+                parent, child = ctx.Pipe()
+                proc = ctx.Process(target=_sim_worker, args=(child, make), daemon=True)
+                proc.start()
+                child.close()
+                self.conns.append(parent)
+                self.procs.append(proc)
+            cams = [self._reply(i) for i in range(n)]
+        except BaseException:
+            self.close()
+            raise
+        self.cameras: list[str] = cams[0]
+
+    def __len__(self) -> int:
+        return len(self.conns)
+
+    def send(self, i: int, *request: Any) -> None:
+        self.conns[i].send(request)
+
+    def _reply(self, i: int) -> Any:
+        try:
+            kind, payload = self.conns[i].recv()
+        except EOFError:
+            raise LpsError(f"simulator process {i} died (exit code {self.procs[i].exitcode})") from None
+        if kind == "error":
+            raise LpsError(f"simulator process {i} failed:\n{payload}")
+        return payload
+
+    def replies(self, waiting: Sequence[int]) -> list[tuple[int, Any]]:
+        """Block until at least one of the envs ``waiting`` replied; ``(i, reply)`` of each that did."""
+        from multiprocessing.connection import wait
+
+        ready = wait([self.conns[i] for i in waiting])
+        return [(i, self._reply(i)) for i in waiting if self.conns[i] in ready]
+
+    def close(self) -> None:
+        for conn in self.conns:
+            try:
+                conn.send(("close",))
+            except (OSError, ValueError):
+                pass
+        for proc in self.procs:
+            proc.join(timeout=10)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join()
+        for conn in self.conns:
+            conn.close()
+        self.conns, self.procs = [], []
+
+    def __enter__(self) -> EnvPool:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class BatchPlanner:
+    """Decisions for the episodes of several envs at once; plain BC: one batched policy call,
+    each plan's first ``action_horizon`` actions. Subclasses (steering) also see every frame of
+    every episode: :meth:`start` at an episode's reset, :meth:`observe` on each frame (reading
+    only ``observer_cameras`` on the frames no decision reads)."""
+
+    observes = False
+    """Whether :meth:`observe` must see every frame."""
+    observer_cameras: list[str] | None = None
+    """The images :meth:`observe` reads on every frame (``None``: all of them)."""
+
+    def __init__(self, policy):
+        self.policy = policy
+
+    def start(self, slot: int) -> None:
+        """A new episode begins in env ``slot``."""
+
+    def observe(self, slot: int, obs: dict[str, np.ndarray], action: np.ndarray | None) -> None:
+        """Env ``slot`` shows ``obs`` after executing ``action`` (None at the reset frame)."""
+
+    def plan(self, slots: list[int], histories: list[dict[str, np.ndarray]],
+             generators: list[torch.Generator]) -> list["np.ndarray | Decision"]:
+        """One decision per env of ``slots`` from its observation history, with its episode's
+        generator; the same decisions as one :func:`policy_planner` call per env."""
+        obs = {k: np.stack([h[k] for h in histories]) for k in histories[0]}
+        plans = self.policy.sample(obs, num_samples=1, generator=generators)[:, : self.policy.action_horizon]
+        return list(plans.cpu().numpy())
+
+
+class _Episode:
+    """One episode's progress in the batched loop (what :func:`run_episode` keeps in locals)."""
+
+    def __init__(self, index: int, seed: int, recording: bool):
+        self.index, self.seed = index, seed
+        self.gen = torch.Generator().manual_seed(seed)
+        self.history: deque | None = None
+        self.steps, self.success, self.done = 0, False, False
+        self.decision, self.decisions = None, 0
+        self.actions: np.ndarray | None = None
+        self.frames: list[np.ndarray] | None = [] if recording else None
+        self.captions: list[Caption] = []
+
+
+def rollout_batched(
+    policy,
+    pool: EnvPool,
+    episodes: int,
+    seed: int = 0,
+    max_steps: int = 200,
+    video_dir: str | Path | None = None,
+    videos: int = 3,
+    planner: BatchPlanner | None = None,
+    desc: str = "rollout",
+    position: int | None = None,
+    groups: int = 1,
+) -> dict[str, Any]:
+    """The episodes of :func:`rollout_policy` run in the envs of ``pool`` side by side, with one
+    batched ``planner`` call per decision for the envs that need one (the others go on stepping
+    their plans in their processes). Every episode is what :func:`rollout_policy` makes of it:
+    reset with ``episode_seed(seed, i)``, its own generator (seeded with its reset seed) and
+    observation history, the same frames rendered; the result is the same dict.
+
+    ``groups``: the envs are split into that many groups, each deciding when all its running
+    envs wait for a decision; with 2 groups one group steps while the policy plans for the other."""
+    if episodes < 1:
+        raise LpsError(f"episodes must be >= 1, got {episodes}")
+    missing = [c for c in policy.cameras if c not in pool.cameras]
+    if missing:
+        raise LpsError(f"the policy needs camera {missing[0]!r}; the env renders {pool.cameras}")
+    planner = planner or BatchPlanner(policy)
+    to = policy.obs_horizon
+    results: list[dict[str, Any] | None] = [None] * episodes
+    running: dict[int, _Episode] = {}
+    waiting: set[int] = set()  # envs whose episode waits for a decision
+    next_index = 0
+    bar = tqdm(total=episodes, desc=desc, unit="ep", dynamic_ncols=True, position=position)
+
+    def record(ep: _Episode, obs: dict[str, np.ndarray]) -> None:
+        if ep.frames is not None:
+            ep.frames.append(np.concatenate([obs[f"image_{c}"] for c in policy.cameras], axis=1))
+            ep.captions.append(frame_caption(ep.steps, max_steps, ep.decision, ep.decisions))
+
+    def begin(slot: int) -> None:
+        nonlocal next_index
+        if next_index >= episodes:
+            running.pop(slot, None)
+            return
+        i = next_index
+        next_index += 1
+        running[slot] = _Episode(i, episode_seed(seed, i), video_dir is not None and i < videos)
+        planner.start(slot)
+        pool.send(slot, "reset", running[slot].seed)
+
+    def finish(slot: int) -> None:
+        ep = running[slot]
+        results[ep.index] = {"success": ep.success, "length": ep.steps, "seed": ep.seed}
+        if ep.frames:
+            write_episode_video(ep.frames, ep.captions, video_dir, desc, ep.index, ep.success, ep.steps)
+        bar.update(1)
+        bar.set_postfix(success=f"{sum(bool(r and r['success']) for r in results)}/{sum(r is not None for r in results)}")
+        begin(slot)
+
+    def receive(slot: int, reply: Any) -> None:
+        ep = running[slot]
+        if ep.history is None:  # the reset
+            obs, ep.success = reply
+            if planner.observes:
+                planner.observe(slot, obs, None)
+            ep.history = deque([obs] * to, maxlen=to)
+            record(ep, obs)
+        else:
+            out, ep.success, ep.done = reply
+            for obs, a in zip(out, ep.actions):
+                if planner.observes:
+                    planner.observe(slot, obs, a)
+                ep.history.append(obs)
+                ep.steps += 1
+                record(ep, obs)
+        if ep.success or ep.done or ep.steps >= max_steps:
+            finish(slot)
+        else:
+            waiting.add(slot)
+
+    def decide(slots: list[int]) -> None:
+        eps = [running[s] for s in slots]
+        outs = planner.plan(slots, [stack_history(ep.history) for ep in eps], [ep.gen for ep in eps])
+        for slot, ep, out in zip(slots, eps, outs):
+            actions = plan_actions(out)
+            ep.decision = out if hasattr(out, "plan") else None
+            ep.decisions += 1
+            cams = step_cameras(len(actions), to, ep.frames is not None, planner.observes, planner.observer_cameras)
+            n = min(len(actions), max_steps - ep.steps)
+            ep.actions = actions[:n]
+            waiting.discard(slot)
+            pool.send(slot, "run", ep.actions, cams[:n])
+
+    try:
+        for slot in range(min(len(pool), episodes)):
+            begin(slot)
+        while running:
+            for g in range(groups):
+                members = [s for s in sorted(running) if s % groups == g]
+                if members and all(s in waiting for s in members):
+                    decide(members)
+            busy = [s for s in sorted(running) if s not in waiting]
+            if busy:
+                for slot, reply in pool.replies(busy):
+                    receive(slot, reply)
+    finally:
+        bar.close()
+    return {
+        "success_rate": float(np.mean([r["success"] for r in results])),
+        "successes": [bool(r["success"]) for r in results],
+        "lengths": [int(r["length"]) for r in results],
+        "seeds": [int(r["seed"]) for r in results],
+        "episodes": episodes,
+    }
