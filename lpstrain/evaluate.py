@@ -114,7 +114,12 @@ def _wm_image(obs: dict[str, np.ndarray], camera: str) -> np.ndarray:
 def steering_planner(method: str, cfg, policy, device):
     """(planner, observer, reset, the cameras the observer reads on every frame) of a steering
     method for :func:`rollout_policy`."""
-    steering = load_steering(method, cfg, policy, device)
+    return steering_callbacks(load_steering(method, cfg, policy, device))
+
+
+def steering_callbacks(steering: Steering):
+    """(planner, observer, reset, the cameras the observer reads on every frame) that steer the
+    episodes of :func:`rollout_policy` with ``steering``, one episode at a time."""
     cam = steering.wm.camera
 
     def observe(obs: dict[str, np.ndarray], action: np.ndarray | None) -> None:
