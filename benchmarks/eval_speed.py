@@ -1,31 +1,39 @@
-"""Evaluation throughput: BC episodes per minute of the rollout loop against the same loop
-rendering every frame (as it did before it rendered only the frames the policy reads) and
-against the simulator alone, for the same episodes, in the same run.
+"""Evaluation throughput: episodes per minute of the batched evaluation loop (several simulator
+processes, one batched policy call per decision) against today's sequential loop, for the same
+episodes, interleaved round by round in the same run, and the floor.
 
-Four loops over the same episode seeds, interleaved episode by episode so that all see the same
-machine load:
+Loops, each over the same episode seeds (episode ``i`` resets with ``episode_seed(seed, i)``):
 
-* ``rollout``: :func:`lpstrain.policy.rollout.run_episode` with the plain BC planner of a
-  ``small`` policy (random weights: a policy that never succeeds runs every episode to the
-  horizon, so every loop does the same number of steps), two 84 px cameras, rendered only on
-  the frames a decision reads;
-* ``rollout_every_frame``: the same episodes with both cameras rendered on every frame (the
-  baseline);
-* ``sim+render``: the same env reset with the same seeds and stepped with zero actions for the
-  same number of steps, rendering both cameras every step;
-* ``sim``: the same without cameras (what the physics alone costs: the floor of a loop that
-  renders only what it reads is between the two).
+* ``sequential``: :func:`lpstrain.policy.rollout.run_episode` one episode after another in one
+  process (``lps eval`` with ``eval.workers=1 eval.envs=1``);
+* ``sequential_workers2``: the same loop in two processes side by side, each with its own env
+  and policy at one torch thread, half of the episodes each (``eval.workers=2``, what the grid
+  runs: two (method, seed) jobs at a time);
+* ``batched_envsN``: :func:`lpstrain.policy.rollout.rollout_batched` over an
+  :class:`lpstrain.policy.rollout.EnvPool` of N simulator processes (``eval.envs=N``), for each
+  N of ``--envs`` (``gN``: the envs in N pipeline groups, ``--groups``);
+* ``floor_envsN``: the same pool and loop with a planner that costs nothing (zero actions):
+  the simulator steps plus the renders the loop needs, what no policy can go below;
+* ``sim+render``: one env in one process, stepped with zero actions for the same steps,
+  rendering both cameras on every step (the single-process floor of the old, every-frame loop).
 
-    python benchmarks/eval_speed.py [--episodes 3] [--steps 400] [--threads 1]
+Methods (``--methods``): ``bc``, a ``small`` policy with random weights (it never succeeds, so
+every episode runs to the horizon and every loop does the same steps); ``lps``, steering with a
+``small`` world model and value of random weights (``--plans`` plans, ``--execute`` steps each).
+Two 84 px cameras; the world model sees agentview.
 
-Reports episodes/min of each, ``rollout_speedup_vs_every_frame``, ``rollout / sim+render`` and
-where the rollout's time goes (policy calls vs env steps).
+    python benchmarks/eval_speed.py [--episodes 4] [--steps 200] [--envs 2 4] [--methods bc lps]
+
+Reports episodes/min of each loop, and ``batched / sequential_workers2`` and ``batched /
+sequential`` (episodes/min ratios); only ratios from the same run count on a loaded machine.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
+import multiprocessing as mp
 import os
 import sys
 import time
@@ -40,82 +48,185 @@ sys.path.insert(0, str(ROOT))
 from lpsdata.sim import EVAL_HORIZON, episode_seed, make_env  # noqa: E402
 from lpsdata.stats import Normalizer  # noqa: E402
 from lpstrain.config import load_config  # noqa: E402
+from lpstrain.evaluate import SteeringBatchPlanner, steering_callbacks  # noqa: E402
 from lpstrain.policy.model import DiffusionPolicy  # noqa: E402
-from lpstrain.policy.rollout import policy_planner, run_episode  # noqa: E402
+from lpstrain.policy.rollout import BatchPlanner, EnvPool, policy_planner, rollout_batched, run_episode  # noqa: E402
+from lpstrain.steering import Steering  # noqa: E402
+from lpstrain.value.model import RobustValue  # noqa: E402
+from lpstrain.world_model.model import WorldModel  # noqa: E402
 
 CAMS = ["agentview", "robot0_eye_in_hand"]
+A, P = 7, 9  # Panda Lift: action and proprio sizes
 
 
-def make_policy(preset: str, proprio_dim: int) -> DiffusionPolicy:
+def make_policy(preset: str) -> DiffusionPolicy:
+    torch.manual_seed(0)
     cfg = load_config(None, [f"preset={preset}"]).policy
-    an = Normalizer({"min": [-1.0] * 7, "max": [1.0] * 7}, "minmax")
-    pn = Normalizer({"min": [-1.0] * proprio_dim, "max": [1.0] * proprio_dim}, "minmax")
-    return DiffusionPolicy(cfg, CAMS, 7, an, proprio_dim, pn).eval()
+    an = Normalizer({"min": [-1.0] * A, "max": [1.0] * A}, "minmax")
+    pn = Normalizer({"min": [-1.0] * P, "max": [1.0] * P}, "minmax")
+    return DiffusionPolicy(cfg, CAMS, A, an, P, pn).eval()
+
+
+def make_steering(policy: DiffusionPolicy, preset: str, plans: int, execute: int) -> Steering:
+    torch.manual_seed(1)
+    cfg = load_config(None, [f"preset={preset}"])
+    wm = WorldModel(cfg.world_model, A, "agentview").eval()
+    value = RobustValue(wm.feature_dim, cfg.value.units, cfg.value.layers).eval()
+    norm = Normalizer({"min": [-1.0] * A, "max": [1.0] * A}, "minmax")
+    return Steering(wm, norm, policy, value, num_plans=plans, horizon=execute, context=4)
+
+
+class Method:
+    """A method's policy and planner, built the same way in every process (same weights)."""
+
+    def __init__(self, name: str, args: argparse.Namespace):
+        self.name = name
+        self.policy = make_policy(args.preset)
+        self.steering = make_steering(self.policy, args.preset, args.plans, args.execute) if name == "lps" else None
+
+    def run_sequential(self, env, seeds: list[int], steps: int) -> list[int]:
+        """Today's loop (:func:`rollout_policy`'s body) over ``seeds``; the episodes' lengths."""
+        if self.steering is None:
+            plan, observe, reset, cams = policy_planner(self.policy), None, None, None
+        else:
+            plan, observe, reset, cams = steering_callbacks(self.steering)
+        lengths = []
+        with torch.no_grad():
+            for s in seeds:
+                if reset is not None:
+                    reset()
+                res = run_episode(env, plan, self.policy.obs_horizon, s, steps, torch.Generator().manual_seed(s),
+                                  observer=observe, observer_cameras=cams)
+                lengths.append(res["length"])
+        return lengths
+
+    def batch_planner(self) -> BatchPlanner:
+        return BatchPlanner(self.policy) if self.steering is None else SteeringBatchPlanner(self.steering)
+
+
+class ZeroPlanner(BatchPlanner):
+    """Zero actions for every env, instantly (the floor: what the loop costs without a policy),
+    rendering what the method's planner would read."""
+
+    def __init__(self, inner: BatchPlanner, n: int):
+        super().__init__(inner.policy)
+        self.observes, self.observer_cameras, self.n = inner.observes, inner.observer_cameras, n
+
+    def plan(self, slots, histories, generators):
+        return [np.zeros((self.n, A), np.float32) for _ in slots]
+
+
+def _sequential_worker(conn, method: str, args: argparse.Namespace) -> None:
+    """A process of the ``sequential_workers2`` loop: its own env and policy, one thread."""
+    torch.set_num_threads(1)
+    env = make_env(args.robot, "Lift", cameras=CAMS, image_size=84, seed=args.seed, horizon=args.steps)
+    m = Method(method, args)
+    conn.send("ready")
+    while (seeds := conn.recv()) is not None:
+        conn.send(m.run_sequential(env, seeds, args.steps))
+    env.close()
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--episodes", type=int, default=4, help="episodes per loop and round")
+    ap.add_argument("--rounds", type=int, default=1, help="rounds; each runs every loop once, in alternating order")
     ap.add_argument("--steps", type=int, default=EVAL_HORIZON["Lift"], help="steps per episode (the Lift horizon)")
+    ap.add_argument("--envs", type=int, nargs="+", default=[2, 4], help="simulator processes of the batched loops")
+    ap.add_argument("--groups", type=int, nargs="+", default=[1], help="pipeline groups of the batched loops")
+    ap.add_argument("--methods", nargs="+", default=["bc", "lps"], choices=["bc", "lps"])
+    ap.add_argument("--plans", type=int, default=64, help="lps: plans per decision (eval.num_plans)")
+    ap.add_argument("--execute", type=int, default=16, help="lps: steps executed per plan (eval.execute_steps)")
     ap.add_argument("--preset", default="small")
     ap.add_argument("--robot", default="Panda")
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads of the sequential and batched loops' policy")
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--json", default=str(Path(__file__).parent / "results" / "eval_speed.json"))
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    env = make_env(args.robot, "Lift", cameras=CAMS, image_size=84, seed=args.seed, horizon=args.steps)
-    bare = make_env(args.robot, "Lift", cameras=[], seed=args.seed, horizon=args.steps)
-    policy = make_policy(args.preset, env.proprio_dim)
-    planner = policy_planner(policy)
-    policy_s = [0.0]
-
-    def timed_planner(history, gen):
-        t = time.perf_counter()
-        with torch.no_grad():
-            out = planner(history, gen)
-        policy_s[0] += time.perf_counter() - t
-        return out
-
-    zero = np.zeros(7, np.float32)
-    loops = ("rollout", "rollout_every_frame", "sim+render", "sim")
-    times = {k: [] for k in loops}
-    steps = {k: [] for k in loops}
-    policy_by_loop = {"rollout": 0.0, "rollout_every_frame": 0.0}
-    for i in range(args.episodes):
-        s = episode_seed(args.seed, i)
-        for name in ("rollout", "rollout_every_frame"):
-            # every_frame: an observer that reads every camera on every frame makes the loop render
-            # them all, as it did before it rendered only the frames the policy reads
-            observer = (lambda obs, action: None) if name == "rollout_every_frame" else None
-            before = policy_s[0]
-            t = time.perf_counter()
-            res = run_episode(env, timed_planner, policy.obs_horizon, s, args.steps, torch.Generator().manual_seed(s),
-                              observer=observer)
-            times[name].append(time.perf_counter() - t)
-            steps[name].append(res["length"])
-            policy_by_loop[name] += policy_s[0] - before
-        for name, e in (("sim+render", env), ("sim", bare)):
-            t = time.perf_counter()
-            e.reset(seed=s)
-            for _ in range(res["length"]):
-                e.step(zero)
-            times[name].append(time.perf_counter() - t)
-            steps[name].append(res["length"])
-        print(f"episode {i}: " + ", ".join(f"{k} {v[-1]:.1f} s" for k, v in times.items()), file=sys.stderr, flush=True)
-    env.close()
-    bare.close()
+    seeds = [episode_seed(args.seed, i) for i in range(args.episodes)]
+    make = functools.partial(make_env, args.robot, "Lift", cameras=CAMS, image_size=84, seed=args.seed, horizon=args.steps)
+    env = make()
+    pools = {n: EnvPool(make, n) for n in args.envs}
+    ctx = mp.get_context("spawn")
     out = {"benchmark": "eval_speed", "preset": args.preset, "robot": args.robot, "steps": args.steps,
-           "episodes": args.episodes, "threads": args.threads, "torch": torch.__version__,
-           "load_average": list(os.getloadavg()), "loops": {}}
-    for k in times:
-        total = sum(times[k])
-        out["loops"][k] = {"episodes_per_min": 60.0 * args.episodes / total, "s_per_episode": total / args.episodes,
-                           "steps_per_s": sum(steps[k]) / total}
-    out["rollout_speedup_vs_every_frame"] = sum(times["rollout_every_frame"]) / sum(times["rollout"])
-    out["rollout_over_floor"] = sum(times["rollout"]) / sum(times["sim+render"])
-    out["rollout_policy_share"] = policy_by_loop["rollout"] / sum(times["rollout"])
-    out["render_share_of_floor"] = 1.0 - sum(times["sim"]) / sum(times["sim+render"])
+           "episodes": args.episodes, "rounds": args.rounds, "threads": args.threads, "cpu_count": os.cpu_count(),
+           "torch": torch.__version__, "lps_plans": args.plans, "lps_execute_steps": args.execute, "methods": {}}
+    try:
+        for method in args.methods:
+            m = Method(method, args)
+            workers = []
+            for _ in range(2):
+                parent, child = ctx.Pipe()
+                proc = ctx.Process(target=_sequential_worker, args=(child, method, args), daemon=True)
+                proc.start()
+                workers.append((parent, proc))
+            for conn, _ in workers:
+                conn.recv()
+
+            def sequential() -> list[int]:
+                return m.run_sequential(env, seeds, args.steps)
+
+            def sequential_workers2() -> list[int]:
+                for k, (conn, _) in enumerate(workers):
+                    conn.send(seeds[k::2])
+                return [x for conn, _ in workers for x in conn.recv()]
+
+            def batched(n: int, groups: int, floor: bool = False):
+                def run() -> list[int]:
+                    planner = m.batch_planner()
+                    if floor:
+                        planner = ZeroPlanner(planner, args.execute if method == "lps" else m.policy.action_horizon)
+                    with torch.no_grad():
+                        return rollout_batched(m.policy, pools[n], args.episodes, seed=args.seed, max_steps=args.steps,
+                                               planner=planner, desc=f"{method} envs={n}", groups=groups)["lengths"]
+                return run
+
+            def sim_render() -> list[int]:
+                zero = np.zeros(A, np.float32)
+                for s in seeds:
+                    env.reset(seed=s)
+                    for _ in range(args.steps):
+                        env.step(zero)
+                return [args.steps] * len(seeds)
+
+            loops = {"sequential": sequential, "sequential_workers2": sequential_workers2}
+            for n in args.envs:
+                for g in args.groups:
+                    loops[f"batched_envs{n}" + (f"_g{g}" if g > 1 else "")] = batched(n, g)
+                loops[f"floor_envs{n}"] = batched(n, 1, floor=True)
+            loops["sim+render"] = sim_render
+            times = {k: 0.0 for k in loops}
+            steps = {k: 0 for k in loops}
+            for r in range(args.rounds):
+                for name in (list(loops) if r % 2 == 0 else list(loops)[::-1]):
+                    t = time.perf_counter()
+                    lengths = loops[name]()
+                    times[name] += time.perf_counter() - t
+                    steps[name] += sum(lengths)
+                    print(f"{method} round {r} {name}: {times[name]:.1f} s ({sum(lengths)} steps)", file=sys.stderr, flush=True)
+            for conn, proc in workers:
+                conn.send(None)
+                proc.join()
+            n_eps = args.episodes * args.rounds
+            res = {k: {"episodes_per_min": 60.0 * n_eps / times[k], "s_per_episode": times[k] / n_eps,
+                       "steps_per_s": steps[k] / times[k]} for k in loops}
+            best = max((k for k in loops if k.startswith("batched")), key=lambda k: res[k]["episodes_per_min"])
+            out["methods"][method] = {
+                "loops": res,
+                "best_batched": best,
+                "best_batched_over_sequential_workers2": res[best]["episodes_per_min"] / res["sequential_workers2"]["episodes_per_min"],
+                "best_batched_over_sequential": res[best]["episodes_per_min"] / res["sequential"]["episodes_per_min"],
+                # 1.0: as fast as its simulator processes alone
+                "best_batched_share_of_its_floor": res[best]["episodes_per_min"]
+                / res[f"floor_envs{best.split('envs')[1].split('_')[0]}"]["episodes_per_min"],
+            }
+            print(json.dumps(out["methods"][method], indent=2), flush=True)
+    finally:
+        env.close()
+        for pool in pools.values():
+            pool.close()
+    out["load_average"] = list(os.getloadavg())
     print(json.dumps(out, indent=2))
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(out, indent=2))
