@@ -24,8 +24,11 @@ Two 84 px cameras; the world model sees agentview.
 
     python benchmarks/eval_speed.py [--episodes 4] [--steps 200] [--envs 2 4] [--methods bc lps]
 
-Reports episodes/min of each loop, and ``batched / sequential_workers2`` and ``batched /
-sequential`` (episodes/min ratios); only ratios from the same run count on a loaded machine.
+Reports episodes/min and CPU-seconds per episode (all processes together) of each loop, and
+``batched / sequential_workers2`` and ``batched / sequential`` (episodes/min ratios); only
+ratios from the same run count on a loaded machine. On a machine busy with other work the
+processes of a loop do not get a core each: there the CPU-seconds per episode say how much
+work each loop does, and episodes/min how much of the machine it got.
 """
 
 from __future__ import annotations
@@ -116,6 +119,16 @@ class ZeroPlanner(BatchPlanner):
         return [np.zeros((self.n, A), np.float32) for _ in slots]
 
 
+def cpu_seconds(pids: list[int]) -> float:
+    """User + system CPU time so far of the processes ``pids`` (every thread), from /proc."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for pid in pids:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+    return total
+
+
 def _sequential_worker(conn, method: str, args: argparse.Namespace) -> None:
     """A process of the ``sequential_workers2`` loop: its own env and policy, one thread."""
     torch.set_num_threads(1)
@@ -197,20 +210,25 @@ def main() -> None:
                 loops[f"floor_envs{n}"] = batched(n, 1, floor=True)
             loops["sim+render"] = sim_render
             times = {k: 0.0 for k in loops}
+            cpu = {k: 0.0 for k in loops}
             steps = {k: 0 for k in loops}
+            # every process of this benchmark: the idle ones add nothing to a loop's CPU time
+            pids = [os.getpid(), *(p.pid for _, p in workers), *(p.pid for pool in pools.values() for p in pool.procs)]
             for r in range(args.rounds):
                 for name in (list(loops) if r % 2 == 0 else list(loops)[::-1]):
-                    t = time.perf_counter()
+                    c, t = cpu_seconds(pids), time.perf_counter()
                     lengths = loops[name]()
                     times[name] += time.perf_counter() - t
+                    cpu[name] += cpu_seconds(pids) - c
                     steps[name] += sum(lengths)
-                    print(f"{method} round {r} {name}: {times[name]:.1f} s ({sum(lengths)} steps)", file=sys.stderr, flush=True)
+                    print(f"{method} round {r} {name}: {times[name]:.1f} s, {cpu[name]:.1f} CPU-s ({sum(lengths)} steps)",
+                          file=sys.stderr, flush=True)
             for conn, proc in workers:
                 conn.send(None)
                 proc.join()
             n_eps = args.episodes * args.rounds
             res = {k: {"episodes_per_min": 60.0 * n_eps / times[k], "s_per_episode": times[k] / n_eps,
-                       "steps_per_s": steps[k] / times[k]} for k in loops}
+                       "cpu_s_per_episode": cpu[k] / n_eps, "steps_per_s": steps[k] / times[k]} for k in loops}
             best = max((k for k in loops if k.startswith("batched")), key=lambda k: res[k]["episodes_per_min"])
             out["methods"][method] = {
                 "loops": res,
@@ -220,6 +238,9 @@ def main() -> None:
                 # 1.0: as fast as its simulator processes alone
                 "best_batched_share_of_its_floor": res[best]["episodes_per_min"]
                 / res[f"floor_envs{best.split('envs')[1].split('_')[0]}"]["episodes_per_min"],
+                # the work per episode (CPU-s of every process), which machine load does not change
+                "cpu_per_episode_sequential_over_best_batched": res["sequential"]["cpu_s_per_episode"]
+                / res[best]["cpu_s_per_episode"],
             }
             print(json.dumps(out["methods"][method], indent=2), flush=True)
     finally:

@@ -90,9 +90,11 @@ def eval_cmd(
     args: list[str] = typer.Argument(
         None,
         help="manifest=PATH, then key=value overrides (e.g. eval.methods=bc,lps eval.episodes=50 "
-        "eval.seeds=0,1,2). The short forms methods=, episodes=, seeds=, num_plans=, workers=, split= set the "
-        "eval.* keys. split=dev (the default) or split=test (frozen episodes, for reported tables only). "
-        "Finished (method, seed) results are reused; workers=N runs N at a time.",
+        "eval.seeds=0,1,2). The short forms methods=, episodes=, seeds=, num_plans=, workers=, envs=, split= set "
+        "the eval.* keys. split=dev (the default) or split=test (frozen episodes, for reported tables only). "
+        "Finished (method, seed) results are reused; workers=N runs N (method, seed) jobs at a time; envs=N runs "
+        "each job's episodes in N simulator processes with the policy batched across them (the same results; "
+        "a job then takes N + 1 processes, so keep workers * (envs + 1) near what the cores can run).",
     ),
     show: bool = typer.Option(False, "--print-config", help=PRINT_CONFIG_HELP),
 ) -> None:
@@ -105,7 +107,7 @@ def eval_cmd(
 
     reject_dashed(args or [], "eval")
     manifest, rest = split_args(args or [])
-    short = {"methods", "episodes", "seeds", "num_plans", "workers", "split"}
+    short = {"methods", "episodes", "seeds", "num_plans", "workers", "envs", "split"}
     kv = [f"eval.{a}" if a.split("=", 1)[0] in short else a for a in rest]
     cfg = load_config(manifest, kv)
     if show:

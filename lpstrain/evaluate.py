@@ -25,7 +25,12 @@ the reset seeds of the streams never coincide. Every result file names its split
 ``success.png`` (bars with error bars), ``videos/<method>_seed<S>/episode_<I>_<outcome>.mp4`` and
 ``per_seed/<method>_seed<S>.json`` (each job's result with what it depends on, reused by later runs).
 Episodes run through :func:`lpstrain.policy.rollout.rollout_policy`, the same loop as the BC
-baseline's rollouts: steering methods only swap in their planner and observer.
+baseline's rollouts: steering methods only swap in their planner and observer. With
+``eval.envs`` N > 1 a job's episodes run in N simulator processes side by side
+(:func:`lpstrain.policy.rollout.rollout_batched`), each decision batched over the envs that
+wait for one (steering: :meth:`lpstrain.steering.Steering.plan_many`); every episode keeps its
+seed, noise stream and history, so results (and ``per_seed`` reuse) do not depend on N.
+``eval.workers`` runs that many jobs at a time, each with its own envs.
 """
 
 from __future__ import annotations
@@ -216,7 +221,8 @@ def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> di
     Each (method, seed) result is kept in ``per_seed/<method>_seed<S>.json`` with what it
     depends on (:func:`job_key`): a run that stopped part-way resumes, and adding seeds or
     methods only runs the new ones. With ``eval.workers`` > 1 the remaining jobs run in that
-    many processes."""
+    many processes; with ``eval.envs`` > 1 each job's episodes run in that many simulator
+    processes (:func:`run_job`)."""
     import os
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from multiprocessing import get_context

@@ -126,6 +126,29 @@ def test_eval_reuses_finished_seeds_and_workers_give_the_same_results(tmp_path, 
     assert sorted(ran) == [("lps", 0), ("lps", 1), ("lps", 2)]
 
 
+def test_eval_in_several_simulator_processes_gives_the_same_results(tmp_path, quickstart):
+    """eval.envs=2: the same per-episode results, videos and per_seed cache as eval.envs=1 (the
+    cache is reused across the two: its key does not depend on eval.envs)."""
+    import lpstrain.evaluate as ev
+    from lpstrain.config import load_config
+
+    root, _, _ = quickstart
+    cfg = load_config(root / "tiny.yaml", [f"store={root / 'qs' / 'store.zarr'}", f"runs_dir={root / 'qs' / 'runs'}",
+                                            "eval.episodes=3", "eval.videos=2"])
+    one = ev.evaluate(cfg, tmp_path / "one")
+    cfg.eval.envs = 2
+    two = ev.evaluate(cfg, tmp_path / "two")
+    assert one["methods"] == two["methods"]
+    for m in ("bc", "lps"):
+        assert two["methods"][m]["per_seed"]["0"]["episodes"] == 3
+        assert (sorted(p.name.split("_")[1] for p in (tmp_path / "two" / "videos" / f"{m}_seed0").iterdir())
+                == sorted(p.name.split("_")[1] for p in (tmp_path / "one" / "videos" / f"{m}_seed0").iterdir())
+                == ["000", "001"])
+    before = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "one" / "per_seed").iterdir()}
+    ev.evaluate(cfg, tmp_path / "one")  # envs=2 reuses what envs=1 wrote
+    assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "one" / "per_seed").iterdir()} == before
+
+
 def test_eval_command_reuses_the_finished_results(quickstart):
     from typer.testing import CliRunner
 
