@@ -181,9 +181,18 @@ def run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int |
             threads: int | None = None) -> dict[str, Any]:
     """The episodes of one method at one evaluation seed: in a simulator of its own, or with
     ``eval.envs`` > 1 in that many simulator processes with the policy (and the steering
-    planner) batched across them in this process (the same episodes and results)."""
+    planner) batched across them in this process (the same episodes and results). ``threads``:
+    the torch threads of this process while the job runs."""
+    before = torch.get_num_threads()
     if threads:
         torch.set_num_threads(threads)
+    try:
+        return _run_job(cfg, method, seed, video_dir, position)
+    finally:
+        torch.set_num_threads(before)
+
+
+def _run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int | None) -> dict[str, Any]:
     ec = cfg.eval
     device = resolve_device(cfg.device)
     policy = load_checkpoint(require_done(cfg, "policy"), "policy", device).model
@@ -261,11 +270,13 @@ def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> di
         done[method, seed] = res
 
     workers = min(ec.workers, len(todo))
+    # a job with simulator processes shares the cores with them
+    procs = workers * (min(ec.envs, ec.episodes) + 1 if ec.envs > 1 and ec.episodes > 1 else 1)
+    threads = max(1, (os.cpu_count() or 1) // procs) if procs > 1 else None
     if workers <= 1:
         for method, seed, key in todo:
-            keep(method, seed, key, run_job(cfg, method, seed, video_dir(method, seed)))
+            keep(method, seed, key, run_job(cfg, method, seed, video_dir(method, seed), threads=threads))
     else:
-        threads = max(1, (os.cpu_count() or 1) // workers)
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
             futures = {pool.submit(run_job, cfg, method, seed, video_dir(method, seed), i % workers, threads): (method, seed, key)
                        for i, (method, seed, key) in enumerate(todo)}

@@ -133,7 +133,7 @@ def run_episode(
         actions = plan_actions(out)
         cams = step_cameras(len(actions), obs_horizon, frames is not None, observer is not None, observer_cameras)
         for k, a in enumerate(actions):
-            obs, _, done, info = env.step(a, cameras=cams[k])
+            obs, _, done, info = env.step(a) if cams[k] is None else env.step(a, cameras=cams[k])
             if observer is not None:
                 observer(obs, a)
             history.append(obs)

@@ -86,11 +86,13 @@ class EvalConfig:
     workers: int = 1
     """Processes that run (method, seed) jobs side by side, each with its own simulator and
     ``cpu_count // workers`` torch threads. Results do not depend on it."""
-    envs: int = 1
-    """Simulator processes per (method, seed) job: its episodes run side by side in that many
-    envs, the policy (and the steering planner) batched across them in the job's process. Each
-    job then uses ``envs + 1`` processes, so ``workers * (envs + 1)`` should stay near the number
-    of cores' worth of work the machine can take. Results do not depend on it."""
+    envs: int = 4
+    """Simulator processes per (method, seed) job (at most ``episodes``): its episodes run side
+    by side in that many envs, the policy (and the steering planner) batched across them in the
+    job's process; 1: one env, in the job's process. A job then uses ``envs + 1`` processes (a
+    simulator process holds about 1 GB), ``workers * (envs + 1)`` in all: with envs > 1, one
+    worker already keeps 2 cores busy. 4 did the least work per episode on 2 cores
+    (``benchmarks/eval_speed.py``). Results do not depend on it."""
 
     def __post_init__(self) -> None:
         positive(self, "episodes", "num_plans", "execute_steps", "max_steps", "workers", "envs")

@@ -134,7 +134,7 @@ def test_eval_in_several_simulator_processes_gives_the_same_results(tmp_path, qu
 
     root, _, _ = quickstart
     cfg = load_config(root / "tiny.yaml", [f"store={root / 'qs' / 'store.zarr'}", f"runs_dir={root / 'qs' / 'runs'}",
-                                            "eval.episodes=3", "eval.videos=2"])
+                                            "eval.episodes=3", "eval.videos=2", "eval.envs=1"])
     one = ev.evaluate(cfg, tmp_path / "one")
     cfg.eval.envs = 2
     two = ev.evaluate(cfg, tmp_path / "two")
