@@ -5,6 +5,12 @@ asks the policy for a plan, executes its first ``action_horizon`` actions open-l
 replans, until the task succeeds or ``max_steps`` is reached. The eval stage reuses
 :func:`rollout_policy` and :func:`run_episode` with other planners.
 
+:func:`rollout_batched` runs the same episodes in the envs of an :class:`EnvPool` (simulator
+processes) side by side: one batched :class:`BatchPlanner` call per decision for the envs
+waiting for one, while the others step their plans. Each episode keeps its seed, its own
+generator and observation history and renders the same frames, so its outcome is the one
+:func:`rollout_policy` gives it (up to the float summation order of a batch).
+
 Videos show the camera images enlarged to at least 256 px high under a caption: method, seed,
 episode and outcome, the step, and for a steering planner the chosen plan, its value, the best
 and mean of the ``B`` plans' values and a bar per plan (:func:`lpsdata.viz.caption_frame`).
@@ -13,8 +19,12 @@ and mean of the ``B`` plans' values and a bar per plan (:func:`lpsdata.viz.capti
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
+import os
+import traceback
 from collections import deque
 from collections.abc import Callable, Sequence
+from multiprocessing.connection import wait
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -252,9 +262,6 @@ def _sim_worker(conn, make: Callable[[], Any]) -> None:
     ``("reset", seed) -> (obs, success)``, ``("run", actions (n, A), cameras per step) ->
     (obs of each step executed, success, done)`` (stops after the first success or the
     horizon) and ``("close",)``. An exception goes back as ``("error", traceback)``."""
-    import os
-    import traceback
-
     os.environ["OMP_NUM_THREADS"] = "1"
     torch.set_num_threads(1)
     env = None
@@ -296,8 +303,6 @@ class EnvPool:
     waits for the replies of several at once, so the envs step side by side while it works."""
 
     def __init__(self, make: Callable[[], Any], n: int):
-        import multiprocessing as mp
-
         if n < 1:
             raise LpsError(f"an env pool needs at least one env, got {n}")
         ctx = mp.get_context("spawn")
@@ -333,8 +338,6 @@ class EnvPool:
 
     def replies(self, waiting: Sequence[int]) -> list[tuple[int, Any]]:
         """Block until at least one of the envs ``waiting`` replied; ``(i, reply)`` of each that did."""
-        from multiprocessing.connection import wait
-
         ready = wait([self.conns[i] for i in waiting])
         return [(i, self._reply(i)) for i in waiting if self.conns[i] in ready]
 

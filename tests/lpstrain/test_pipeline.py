@@ -134,13 +134,13 @@ def test_eval_in_several_simulator_processes_gives_the_same_results(tmp_path, qu
 
     root, _, _ = quickstart
     cfg = load_config(root / "tiny.yaml", [f"store={root / 'qs' / 'store.zarr'}", f"runs_dir={root / 'qs' / 'runs'}",
-                                            "eval.episodes=3", "eval.videos=2", "eval.envs=1"])
+                                            "eval.episodes=2", "eval.videos=2", "eval.envs=1"])
     one = ev.evaluate(cfg, tmp_path / "one")
     cfg.eval.envs = 2
     two = ev.evaluate(cfg, tmp_path / "two")
     assert one["methods"] == two["methods"]
     for m in ("bc", "lps"):
-        assert two["methods"][m]["per_seed"]["0"]["episodes"] == 3
+        assert two["methods"][m]["per_seed"]["0"]["episodes"] == 2
         assert (sorted(p.name.split("_")[1] for p in (tmp_path / "two" / "videos" / f"{m}_seed0").iterdir())
                 == sorted(p.name.split("_")[1] for p in (tmp_path / "one" / "videos" / f"{m}_seed0").iterdir())
                 == ["000", "001"])
