@@ -11,7 +11,9 @@ Loops, each over the same episode seeds (episode ``i`` resets with ``episode_see
   runs: two (method, seed) jobs at a time);
 * ``batched_envsN``: :func:`lpstrain.policy.rollout.rollout_batched` over an
   :class:`lpstrain.policy.rollout.EnvPool` of N simulator processes (``eval.envs=N``), for each
-  N of ``--envs`` (``gN``: the envs in N pipeline groups, ``--groups``);
+  N of ``--envs`` (``gN``: the envs in N pipeline groups, ``--groups``; 2 groups, one stepping
+  while the policy plans for the other, were 0.88-0.89x of one group for BC at 2 and 4 envs:
+  ``results/eval_speed_pipelining.json``, so ``lps eval`` decides for all waiting envs at once);
 * ``floor_envsN``: the same pool and loop with a planner that costs nothing (zero actions):
   the simulator steps plus the renders the loop needs, what no policy can go below;
 * ``sim+render``: one env in one process, stepped with zero actions for the same steps,
