@@ -153,7 +153,7 @@ def profile_step(cfg: WorldModelConfig, batch: dict[str, torch.Tensor], steps: i
         return wrapper
 
     # the forward phases, timed where the model calls them (instance attributes shadow methods)
-    model.embed = timed("encoder", model.embed)
+    model.encoder.forward = timed("encoder", model.encoder.forward)
     model.rssm.observe = timed("rssm_observe", model.rssm.observe)
     model.decoder.forward = timed("decoder", model.decoder.forward)
     model.reward_head.forward = timed("heads", model.reward_head.forward)

@@ -213,12 +213,13 @@ class WorldModel(nn.Module):
         assert actions.shape == (B, T, self.action_dim), (actions.shape, (B, T, self.action_dim))
         is_first = batch["is_first"].bool().clone()
         is_first[:, 0] = True
-        embed = self.embed(images)
+        # the frames in [0, 1] once: the decoder's target, and (centred) the encoder's input
+        target = to_float_images(images.reshape(B * T, *images.shape[2:]), self.image_size)
+        embed = self.encoder(target - 0.5).reshape(B, T, -1)
         post, prior = self.rssm.observe(embed, self.shift_actions(actions), is_first)
         feat = self.feature(post)  # (B, T, F)
         flat = feat.reshape(B * T, -1)
 
-        target = to_float_images(images.reshape(B * T, *images.shape[2:]), self.image_size)
         recon = self.decoder(flat) + 0.5
         image_loss = (recon.float() - target).square().sum((1, 2, 3)).mean()
         reward_loss = self.twohot.loss(self.reward_head(flat), batch["reward"].reshape(-1).float()).mean()
