@@ -53,11 +53,14 @@ def imagine_branches(wm, policy, normalizer, batch, horizon: int, generator=None
     plan = policy.sample({k: v.to(dev) for k, v in policy_obs(batch, policy, t).items()}, num_samples=1, generator=generator,
                          shard=shard)
     plan = normalizer.normalize(plan[:, :horizon].float()).clamp(-1, 1)
-    s_e = wm.imagine(start, expert_actions, sample=False)
-    s_p = wm.imagine(start, plan, sample=False)
+    # both branches from the same s_t in one batched imagination (2B rows, half the per-step calls)
+    B = expert_actions.shape[0]
+    both = wm.imagine({k: torch.cat([v, v]) for k, v in start.items()}, torch.cat([expert_actions, plan.to(expert_actions.dtype)]),
+                      sample=False)
     f0 = wm.feature(start)[:, None]
-    feat = torch.cat([f0, wm.feature(s_e)], 1).float()
-    feat_p = torch.cat([f0, wm.feature(s_p)], 1).float()
+    f_both = wm.feature(both)
+    feat = torch.cat([f0, f_both[:B]], 1).float()
+    feat_p = torch.cat([f0, f_both[B:]], 1).float()
     rewards = batch["reward"][:, t : t + horizon].to(dev).float()
     return feat, feat_p, rewards
 
