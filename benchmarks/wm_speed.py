@@ -15,8 +15,8 @@ The reference is read at run time from ``--reference``: a checkout, or a git dir
 are taken from its HEAD into a temporary directory). Without it only our numbers are measured.
 
 ``--profile`` adds, per size, where one step of ours goes (1 thread, CPU seconds): each forward
-phase (image encoder, RSSM observe loop, decoder + image loss, reward/continue heads, KL and the
-rest of the loss), backward, gradient clipping and Adam, and backward split by the kind of op
+phase (image encoder, RSSM observe loop, image decoder, reward/continue heads, and the rest: the
+frames' float conversion, the loss terms and the KL), backward, gradient clipping and Adam, and backward split by the kind of op
 (from one step under ``torch.profiler``).
 
     python benchmarks/wm_speed.py --reference /path/to/dreamerv3-torch --presets grid paper --clock cpu
