@@ -21,10 +21,8 @@ def one_thread():
     torch.set_num_threads(n)
 
 
-
 def _config(**sizes) -> WorldModelConfig:
     return WorldModelConfig(**{**PRESETS["tiny"]["world_model"], **sizes})
-
 
 
 def _batch(B: int, T: int, size: int, seed: int = 0, reset_at: int | None = None) -> dict[str, torch.Tensor]:
@@ -46,8 +44,6 @@ def _batch(B: int, T: int, size: int, seed: int = 0, reset_at: int | None = None
         "is_first": torch.from_numpy(is_first),
         "is_terminal": torch.from_numpy(terminal),
     }
-
-
 
 
 def test_forward_loss_is_the_loss_of_the_public_pieces():
