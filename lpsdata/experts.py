@@ -149,6 +149,21 @@ class Expert:
         x = self.eef_rot()[:, 0]
         return float(np.arctan2(x[1], x[0]))
 
+    def wrist(self) -> tuple[float, float, float, float]:
+        """The arm's last joint, which turns the hand about its axis: its position, lower and
+        upper limit, and the world z of its axis (radians of hand yaw per radian of the joint
+        while the hand points down)."""
+        robot = self.env.raw.robots[self.arm]
+        j = robot._ref_joint_indexes[-1]
+        lo, hi = self.sim.model.jnt_range[j]
+        return (float(self.sim.data.qpos[robot._ref_joint_pos_indexes[-1]]), float(lo), float(hi),
+                float(self.sim.data.xaxis[j][2]))
+
+    def holding(self, obj) -> bool:
+        """Both finger pads touch ``obj`` (a robosuite object model): a grasp, not fingers
+        closed beside it."""
+        return bool(self.env.raw._check_grasp(self.env.raw.robots[self.arm].gripper["right"], obj))
+
     # ---------------------------------------------------------------- style
     def draw_style(self) -> None:
         r = self.rng
@@ -204,7 +219,10 @@ class _Phased(Expert):
     """Experts as a list of phases; each phase is (kind, params) and ends by reaching its
     target, by a step count, or by the task's success. A move with ``until`` (a callable) ends
     when it returns True instead (waiting for the other arm); a phase's ``then`` (a callable)
-    runs when the phase ends."""
+    runs when the phase ends. A phase with ``check`` (a callable, e.g. "the fingers hold the
+    object") that fails when the phase ends goes back to the phase labelled ``retry`` instead,
+    calling ``on_retry`` first, at most ``retries`` times (default 2); ``then`` runs only once
+    the check passes or the retries are spent."""
 
     def reset(self) -> None:
         self.draw_style()
@@ -243,10 +261,19 @@ class _Phased(Expert):
                 a, reached = self.track(ph["target"](), self._yaw(ph), ph["gripper"], ph["tol"])
                 if "until" in ph:  # a wait: ends on its condition (another arm's progress), not on arrival
                     reached = ph["until"]()
+                if "slow" in ph:  # a gentler hand (carrying what a jerk would shake loose)
+                    a[:6] *= ph["slow"]
                 limit = ph.get("max_steps", 80)
                 if not reached and self.steps_in_phase < limit:
                     self.steps_in_phase += 1
                     return a
+            if "check" in ph and ph.get("tries", 0) < ph.get("retries", 2) and not ph["check"]():
+                ph["tries"] = ph.get("tries", 0) + 1  # missed: back to an earlier phase, once more
+                if "on_retry" in ph:
+                    ph["on_retry"]()
+                self.i = next(j for j, p in enumerate(self.phases) if p.get("label") == ph["retry"])
+                self.steps_in_phase = 0
+                continue
             if "then" in ph:  # tell the other arm this phase is over
                 ph["then"]()
             self.i += 1
@@ -460,6 +487,22 @@ class _TransportArm(_Phased):
         self.owner, self.arm = owner, arm
         root = self.sim.model.body_name2id(self.env.raw.robots[arm].robot_model.root_body)
         self.base_rot = np.array(self.sim.data.body_xmat[root]).reshape(3, 3)
+        self.base_pos = np.array(self.sim.data.body_xpos[root])
+
+    def azimuth(self, p: np.ndarray) -> float:
+        """Direction of ``p`` seen from above the robot's base (the first joint turns the arm to it)."""
+        return float(np.arctan2(p[1] - self.base_pos[1], p[0] - self.base_pos[0]))
+
+    def wrist_after(self, dyaw: float, daz: float) -> float:
+        """The last joint's position after the hand's yaw turns by ``dyaw`` while the arm swings
+        by ``daz`` about its base (the first and last joints both turn the hand about the vertical)."""
+        q, _, _, axis_z = self.wrist()
+        return q + (dyaw - daz) / axis_z
+
+    def wrist_margin(self, *qs: float) -> float:
+        """How far the last joint stays from its limits over the positions ``qs``."""
+        _, lo, hi, _ = self.wrist()
+        return min(min(q - lo, hi - q) for q in qs)
 
     def draw_style(self) -> None:  # one operator's style for both hands
         for k in ("speed", "kp", "kr", "noise", "pause_prob"):
@@ -497,9 +540,11 @@ class TwoArmTransportExpert(Expert):
         # pads hold no torque about their closing axis, so the hammer hangs ~20° head-down from
         # arm 0's hand. The hand-over point is midway between the robots, at the edge of both
         # arms' reach (each base is 0.81 m from it).
+        # The handle is held out heading +y (towards arm 1), turned up to 0.4 rad off that where
+        # the wrist's last joint would otherwise reach its limit (see plan_presentation).
         self.s0, self.s1 = r.uniform(-0.08, -0.065), r.uniform(0.045, 0.06)
-        y_c = -(self.s0 + self.s1) / 2 + r.normal(0, 0.01)
-        self.handover = np.array([r.uniform(-0.03, 0.05), y_c, self.table_z + r.uniform(0.24, 0.3)])
+        self.mid = np.array([r.uniform(-0.03, 0.05), r.normal(0, 0.01), self.table_z + r.uniform(0.24, 0.3)])
+        self.heading = np.pi / 2
         self.arms = [_TransportArm(self, i, np.random.default_rng(r.integers(2**63, size=2))) for i in (0, 1)]
         for arm in self.arms:
             arm.reset()
@@ -530,6 +575,42 @@ class TwoArmTransportExpert(Expert):
         _, d = self.hammer()
         return float(np.arctan2(d[1], d[0]))
 
+    def handover(self) -> np.ndarray:
+        """Where the hammer's centre is held out: the point midway between the two hands' grasp
+        points is ``mid``, the handle along ``heading``."""
+        u = np.r_[np.cos(self.heading), np.sin(self.heading), 0.0]
+        return self.mid - (self.s0 + self.s1) / 2 * u
+
+    def plan_presentation(self, arm: _TransportArm, jitter: float) -> dict:
+        """Arm 0's grasp yaw on the hammer (fingers across the handle, either way round), the
+        heading it holds the handle out at and the way it turns it there, chosen so that the
+        wrist's last joint stays clear of its limits at the grasp and at the hand-over (at a
+        limit the joint stops and the operational-space controller stops the hand's travel too).
+        The joint is predicted from the hand's yaw and the arm's swing about its base."""
+        c, d = self.hammer()
+        h_yaw = float(np.arctan2(d[1], d[0]))
+        cur = arm.eef_yaw()
+        grasp_pt = c + self.s0 * d
+        near = cur + _wrap(h_yaw + np.pi / 2 - cur, np.pi) + jitter
+        far = near - np.pi if near > cur else near + np.pi
+        swing_to_grasp = _wrap(arm.azimuth(grasp_pt) - arm.azimuth(arm.eef_pos()), 2 * np.pi)
+        best, best_score = None, -np.inf
+        for yaw in (near, far):
+            q_grasp = arm.wrist_after(yaw - cur, swing_to_grasp)
+            for off in np.linspace(-0.4, 0.4, 9):
+                heading = np.pi / 2 + off
+                u = np.r_[np.cos(heading), np.sin(heading), 0.0]
+                hand = self.mid - (self.s0 + self.s1) / 2 * u + self.s0 * u
+                swing = swing_to_grasp + _wrap(arm.azimuth(hand) - arm.azimuth(grasp_pt), 2 * np.pi)
+                short = _wrap(heading - h_yaw, 2 * np.pi)
+                for turn in (short, short - np.copysign(2 * np.pi, short)):
+                    q_out = arm.wrist_after(yaw - cur + turn, swing)
+                    # enough clearance first, then the heading nearest +y and the shortest turn
+                    score = min(arm.wrist_margin(q_grasp, q_out), 0.5) - 0.3 * abs(off) - 0.05 * abs(turn)
+                    if score > best_score:
+                        best, best_score = {"yaw": yaw, "heading": heading, "turn": turn}, score
+        return best
+
     def hammer_to(self, arm: _TransportArm, goal):
         """Hand target that brings the hammer's centre to ``goal()`` (steered by the hammer)."""
         def target() -> np.ndarray:
@@ -537,14 +618,27 @@ class TwoArmTransportExpert(Expert):
             return arm.eef_pos() + (goal() - c)
         return target
 
-    def turn_hammer(self, arm: _TransportArm, heading: float):
-        """Hand yaw that turns the handle (towards the head) to ``heading``; none while the
-        handle is steeper than 45° (its heading is not defined when it hangs)."""
+    def turn_hammer(self, arm: _TransportArm, heading, first_turn=None):
+        """Hand yaw that turns the handle (towards the head) to ``heading`` (a number or a
+        callable); none while the handle is steeper than 45° (its heading is not defined when it
+        hangs). The turn keeps one direction, ``first_turn()``'s where given (a turn over 180°
+        goes the long way round), and stops short of the wrist's last joint's limits."""
+        last: list[float] = []
+
         def yaw() -> float:
             _, d = self.hammer()
             if np.hypot(d[0], d[1]) < np.sqrt(0.5):
                 return arm.eef_yaw()
-            return arm.eef_yaw() + _wrap(heading - self.hammer_yaw(), 2 * np.pi)
+            rem = _wrap((heading() if callable(heading) else heading) - self.hammer_yaw(), 2 * np.pi)
+            ref = last[0] if last else (first_turn() if first_turn is not None else rem)
+            rem = ref + _wrap(rem - ref, 2 * np.pi)  # the branch nearest the last: no flip at 180°
+            last[:] = [rem]
+            rem = float(np.clip(rem, -2.5, 2.5))  # under 180° per target: the controller turns this way
+            q, lo, hi, axis_z = arm.wrist()
+            dq = rem / axis_z
+            if (dq > 0 and hi - q < 0.1) or (dq < 0 and q - lo < 0.1):
+                rem = 0.0
+            return arm.eef_yaw() + rem
         return yaw
 
     def flag(self, name: str):
@@ -570,8 +664,14 @@ class TwoArmTransportExpert(Expert):
         high = tz + r.uniform(0.24, 0.28)  # over the bin walls (15 cm) with the fingers
         up = np.r_[down[:2], high]
 
-        h_yaw = self.hammer_yaw()
-        hyaw = arm.grasp_yaw(h_yaw + np.pi / 2, np.pi)  # fingers across the handle
+        jitter = r.normal(0, np.deg2rad(3))
+        plan: dict = {}
+
+        def hyaw() -> float:  # planned when the hand sets off for the hammer (again after a miss)
+            if not plan:
+                plan.update(self.plan_presentation(arm, jitter))
+                self.heading = plan["heading"]
+            return plan["yaw"]
         s0 = self.s0
         h_hover = self.hammer_point(s0, r.uniform(0.15, 0.2))
         h_grasp = self.hammer_point(s0, r.uniform(0.002, 0.006))
@@ -584,7 +684,13 @@ class TwoArmTransportExpert(Expert):
 
         h_lift = lambda: np.r_[held[0][:2], tz + r_lift]
         r_lift = r.uniform(0.28, 0.32)
-        goal = lambda: self.handover
+        goal = self.handover
+        present_yaw = self.turn_hammer(arm, lambda: self.heading, first_turn=lambda: plan["turn"])
+        hammer = tr.payload
+
+        def missed() -> None:  # open and go back above the handle; plan the grasp afresh
+            held.clear()
+            plan.clear()
         out_at: list[np.ndarray] = []
 
         def back_off() -> np.ndarray:
@@ -602,16 +708,18 @@ class TwoArmTransportExpert(Expert):
         ph += [{"kind": "gripper", "steps": int(r.integers(6, 10)), "target": lambda g=down: g, "yaw": yaw,
                 "gripper": -1.0}]
         ph += [arm.move(up, yaw, -1.0, tol=0.03, max_steps=60)]
-        ph += [arm.move(h_hover, hyaw, -1.0, tol=0.015, max_steps=100)]
+        ph += [arm.move(h_hover, hyaw, -1.0, tol=0.015, max_steps=100, label="hammer")]
         ph += arm.pause_phase(-1.0)
         ph += [arm.move(h_grasp, hyaw, -1.0, tol=0.005, max_steps=60)]
         ph += [{"kind": "gripper", "steps": arm.grip.close_steps + int(r.integers(2, 8)),
-                "target": h_held, "yaw": hyaw, "gripper": 1.0}]
-        ph += [arm.move(h_lift, hyaw, 1.0, tol=0.03, max_steps=60)]
-        # hold the hammer out over the gap, the handle pointing at arm 1 (+y), head first
-        ph += [arm.move(self.hammer_to(arm, goal), self.turn_hammer(arm, np.pi / 2), 1.0, tol=0.015,
+                "target": h_held, "yaw": hyaw, "gripper": 1.0,
+                "check": lambda: arm.holding(hammer), "retry": "hammer", "on_retry": missed}]
+        ph += [arm.move(h_lift, hyaw, 1.0, tol=0.03, max_steps=60,
+                        check=lambda: arm.holding(hammer), retry="hammer", on_retry=missed)]
+        # hold the hammer out over the gap, the handle pointing at arm 1 (about +y), head first
+        ph += [arm.move(self.hammer_to(arm, goal), present_yaw, 1.0, tol=0.015,
                         max_steps=150, then=self.flag("presented"))]
-        ph += [arm.move(self.hammer_to(arm, goal), self.turn_hammer(arm, np.pi / 2), 1.0, tol=1.0,
+        ph += [arm.move(self.hammer_to(arm, goal), present_yaw, 1.0, tol=1.0,
                         until=lambda: self.flags["taken"], max_steps=400)]
         ph += [{"kind": "gripper", "steps": int(r.integers(10, 15)), "target": lambda: arm.eef_pos(),
                 "yaw": lambda: arm.eef_yaw(), "gripper": -1.0, "then": self.flag("released")}]
@@ -637,8 +745,25 @@ class TwoArmTransportExpert(Expert):
 
         # the hand-over: wait above arm 1's grasp point on the held-out handle (along +y)
         s1 = self.s1
-        wait_at = self.handover + np.r_[0, s1 + r.uniform(0.0, 0.04), r.uniform(0.16, 0.22)]
-        ryaw = arm.grasp_yaw(np.pi / 2 + np.pi / 2, np.pi)  # fingers across a handle along y
+        wait_s, wait_dz = s1 + r.uniform(0.0, 0.04), r.uniform(0.16, 0.22)
+
+        def wait_at() -> np.ndarray:  # follows the heading arm 0 plans
+            u = np.r_[np.cos(self.heading), np.sin(self.heading), 0.0]
+            return self.handover() + wait_s * u + np.r_[0.0, 0.0, wait_dz]
+        wait_yaw = lambda: arm.eef_yaw() + _wrap(self.heading + np.pi / 2 - arm.eef_yaw(), np.pi)
+        jitter = r.normal(0, np.deg2rad(3))
+        grasp_yaw: list[float] = []
+
+        def ryaw() -> float:  # fingers across the handle as it is held out, fixed once it is
+            if not grasp_yaw:
+                cur = arm.eef_yaw()
+                grasp_yaw.append(cur + _wrap(self.hammer_yaw() + np.pi / 2 - cur, np.pi) + jitter)
+            return grasp_yaw[0]
+        hammer = tr.payload
+
+        def missed() -> None:  # open and go back above the handle; aim afresh
+            held.clear()
+            grasp_yaw.clear()
         back = np.r_[0.0, 0.0, r.uniform(0.06, 0.1)]
         h_grasp = self.hammer_point(s1, r.uniform(0.002, 0.006))
         h_hover = lambda: h_grasp() + back
@@ -650,7 +775,19 @@ class TwoArmTransportExpert(Expert):
             return held[0]
 
         tbin = np.array(tr.target_bin_pos)
-        heading = np.pi / 2 + r.choice([-1.0, 1.0]) * np.pi / 4 + r.normal(0, 0.1)  # diagonal to the bin
+        side, tilt = r.choice([-1.0, 1.0]), r.normal(0, 0.1)
+        turn_to: list[float] = []
+
+        def heading() -> float:
+            # diagonal to the bin, the diagonal whose turn keeps the wrist's last joint clear of
+            # its limits (either when both do)
+            if not turn_to:
+                options = [np.pi / 2 + k * np.pi / 4 + tilt for k in (side, -side)]
+                margins = [arm.wrist_margin(arm.wrist_after(_wrap(h - self.hammer_yaw(), 2 * np.pi), 0.0))
+                           for h in options]
+                turn_to.append(options[0] if margins[0] >= min(margins[1], 0.5) else options[1])
+            return turn_to[0]
+        carry_yaw = self.turn_hammer(arm, heading)
         carry = lambda: np.r_[tbin[:2] + aim, tz + r_carry]
         lower = lambda: np.r_[tbin[:2] + aim, tbin[2] + r_lower]
         aim, r_carry, r_lower = r.normal(0, 0.01, 2), r.uniform(0.28, 0.32), r.uniform(0.07, 0.09)
@@ -668,16 +805,19 @@ class TwoArmTransportExpert(Expert):
         ph += [{"kind": "gripper", "steps": int(r.integers(6, 12)), "target": lambda g=drop: g, "yaw": yaw,
                 "gripper": -1.0}]
         ph += [arm.move(above, yaw, -1.0, tol=0.04, max_steps=40)]
-        ph += [arm.move(wait_at, ryaw, -1.0, tol=0.02, max_steps=120)]
+        ph += [arm.move(wait_at, wait_yaw, -1.0, tol=0.02, max_steps=120)]
         # high above the hand-over point (out of the way of the hammer's head) until it is held out
-        ph += [arm.move(wait_at, ryaw, -1.0, tol=1.0, until=lambda: self.flags["presented"], max_steps=500)]
-        ph += [arm.move(h_hover, ryaw, -1.0, tol=0.015, max_steps=60)]
+        ph += [arm.move(wait_at, wait_yaw, -1.0, tol=1.0, until=lambda: self.flags["presented"], max_steps=500)]
+        ph += [arm.move(h_hover, ryaw, -1.0, tol=0.015, max_steps=60, label="handle")]
         ph += [arm.move(h_grasp, ryaw, -1.0, tol=0.005, max_steps=60)]
+        # "taken" (arm 0 lets go) only once both finger pads are on the handle
         ph += [{"kind": "gripper", "steps": arm.grip.close_steps + int(r.integers(2, 8)),
-                "target": h_held, "yaw": ryaw, "gripper": 1.0, "then": self.flag("taken")}]
+                "target": h_held, "yaw": ryaw, "gripper": 1.0, "then": self.flag("taken"),
+                "check": lambda: arm.holding(hammer), "retry": "handle", "on_retry": missed, "retries": 3}]
         ph += [arm.move(h_held, ryaw, 1.0, tol=1.0, until=lambda: self.flags["released"], max_steps=80)]
-        ph += [arm.move(self.hammer_to(arm, carry), self.turn_hammer(arm, heading), 1.0, tol=0.04, max_steps=150)]
-        ph += [arm.move(self.hammer_to(arm, lower), self.turn_hammer(arm, heading), 1.0, tol=0.015, max_steps=50)]
+        # at 60% of the pace: the hammer hangs from the pads, which hold no torque about their axis
+        ph += [arm.move(self.hammer_to(arm, carry), carry_yaw, 1.0, tol=0.04, max_steps=200, slow=0.6)]
+        ph += [arm.move(self.hammer_to(arm, lower), carry_yaw, 1.0, tol=0.015, max_steps=70, slow=0.6)]
         ph += [{"kind": "gripper", "steps": int(r.integers(10, 15)), "target": lambda: arm.eef_pos(),
                 "yaw": lambda: arm.eef_yaw(), "gripper": -1.0}]
         ph += [arm.move(rise, lambda: arm.eef_yaw(), -1.0, tol=0.02, max_steps=60, end_on_success=True)]
