@@ -13,6 +13,10 @@ left out of the file.
 
     python benchmarks/expert_success.py --tasks TwoArmTransport --robots Panda \
         --out benchmarks/results/expert_transport.json
+
+A long run split over processes (--first, each its own --out) is joined afterwards:
+
+    python benchmarks/expert_success.py --merge part0.json part25.json --out benchmarks/results/expert_transport.json
 """
 
 from __future__ import annotations
@@ -25,6 +29,36 @@ from pathlib import Path
 import numpy as np
 
 
+def summarize(episodes: list[dict], horizon: int, seed: int, seconds: float) -> dict:
+    """One (task, robot) row from its episodes."""
+    succ = [e["success"] for e in episodes]
+    lengths = [e["steps"] for e in episodes]
+    return {
+        "episodes": len(succ), "successes": int(sum(succ)), "success_rate": float(np.mean(succ)),
+        "mean_length": float(np.mean(lengths)), "min_length": int(min(lengths)),
+        "max_length": int(max(lengths)), "failed_indices": [e["index"] for e in episodes if not e["success"]],
+        "horizon": horizon, "seconds": round(seconds, 1), "seed": seed, "per_episode": episodes,
+    }
+
+
+def merge(parts: list[str], out_path: Path) -> None:
+    """Join the rows of split runs (the same pairs, other episode indices) into ``out_path``."""
+    rows: dict[str, list[dict]] = {}
+    for part in parts:
+        for key, row in json.loads(Path(part).read_text()).items():
+            rows.setdefault(key, []).append(row)
+    results = json.loads(out_path.read_text()) if out_path.exists() else {}
+    for key, rs in rows.items():
+        if len({(r["horizon"], r["seed"]) for r in rs}) > 1:
+            raise SystemExit(f"{key}: the parts differ in horizon or base seed, they cannot be joined")
+        episodes = sorted({e["index"]: e for r in rs for e in r["per_episode"]}.values(), key=lambda e: e["index"])
+        results[key] = summarize(episodes, rs[0]["horizon"], rs[0]["seed"], sum(r["seconds"] for r in rs))
+        row = results[key]
+        print(f"{key}: success {row['successes']}/{row['episodes']} = {row['success_rate']:.2f}", flush=True)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path.write_text(json.dumps(results, indent=2))
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--episodes", type=int, default=50, help="episodes per (task, robot)")
@@ -34,7 +68,11 @@ def main() -> None:
     p.add_argument("--out", default=str(Path(__file__).parent / "results" / "expert_success.json"))
     p.add_argument("--first", type=int, default=0, help="first episode index (to split a long run)")
     p.add_argument("--verbose", action="store_true", help="print every episode")
+    p.add_argument("--merge", nargs="+", metavar="PART", help="join the result files of a split run into --out, run nothing")
     args = p.parse_args()
+    if args.merge:
+        merge(args.merge, Path(args.out))
+        return
 
     from lpsdata.experts import EXPERT_TASKS, make_expert, run_episode
     from lpsdata.sim import episode_seed, make_env
@@ -48,13 +86,11 @@ def main() -> None:
                 continue
             env = make_env(robot, task, cameras=())
             t0 = time.perf_counter()
-            succ, lengths, episodes = [], [], []
+            episodes = []
             for i in range(args.first, args.first + args.episodes):
                 s = episode_seed(args.seed, i)
                 r = run_episode(env, make_expert(env, np.random.default_rng([s, 1])), s)
-                succ.append(bool(r["success"]))
-                lengths.append(r["length"])
-                ep = {"index": i, "seed": int(s), "success": succ[-1], "steps": r["length"]}
+                ep = {"index": i, "seed": int(s), "success": bool(r["success"]), "steps": r["length"]}
                 if task == "TwoArmTransport":  # which half of the task was done
                     tr = env.raw.transport
                     ep.update(trash_in_trash_bin=bool(tr.trash_in_trash_bin),
@@ -62,17 +98,12 @@ def main() -> None:
                               hammer_pos=[round(float(v), 3) for v in tr.payload_pos])
                 episodes.append(ep)
                 dt = time.perf_counter() - t0
-                row = {
-                    "episodes": len(succ), "successes": int(sum(succ)), "success_rate": float(np.mean(succ)),
-                    "mean_length": float(np.mean(lengths)), "min_length": int(min(lengths)),
-                    "max_length": int(max(lengths)), "failed_indices": [e["index"] for e in episodes if not e["success"]],
-                    "horizon": env.horizon, "seconds": round(dt, 1), "seed": args.seed, "per_episode": episodes,
-                }
+                row = summarize(episodes, env.horizon, args.seed, dt)
                 results[f"{task}/{robot}"] = row
                 out_path.parent.mkdir(parents=True, exist_ok=True)
                 out_path.write_text(json.dumps(results, indent=2))
                 if args.verbose:
-                    print(f"  episode {i}: {'success' if succ[-1] else 'failure'} in {r['length']} steps", flush=True)
+                    print(f"  episode {i}: {'success' if ep['success'] else 'failure'} in {r['length']} steps", flush=True)
             env.close()
             print(f"{task:17s} {robot:8s} success {row['successes']}/{row['episodes']} = {row['success_rate']:.2f}  "
                   f"length {row['mean_length']:.0f} [{row['min_length']}, {row['max_length']}]  {dt:.0f}s", flush=True)

@@ -25,7 +25,8 @@ Transport      Panda (both arms)                   arm 0: lid off the start bin,
                                                    of it, held out over the gap; arm 1: trash
                                                    into the trash bin, takes the hammer, into
                                                    the target bin (the arms wait for each
-                                                   other at the hand-over)
+                                                   other at the hand-over; grasps checked
+                                                   by contact, a miss grasped again)
 =============  ==================================  ========================================
 
 (Square: ``NutAssemblySquare``; Transport: ``TwoArmTransport``, 14-D action, one expert per
@@ -525,7 +526,14 @@ class TwoArmTransportExpert(Expert):
     The arms run their own phase lists at once and wait for each other at the hand-over (the
     ``flags`` they set). Both follow one style (speed, gains, noise, pauses), drawn per episode;
     grasp points along the handle, heights, the hand-over point and the via-points are drawn
-    per episode as well."""
+    per episode as well.
+
+    Both hammer grasps are checked by contact (both finger pads on the hammer, robosuite's own
+    grasp test): a miss opens the hand and grasps again from above the handle, and arm 1 tells
+    arm 0 to let go only once it holds the handle. Arm 0 chooses which way round it grasps the
+    handle, the heading it holds it out at (within 0.4 rad of +y) and the direction it turns it
+    there so that its wrist's last joint stays clear of its limits (the hammer lies head towards
+    either arm: the turn is up to 180°); arm 1 carries the hammer at 60% of the pace."""
 
     def reset(self) -> None:
         self.draw_style()

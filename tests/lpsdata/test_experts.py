@@ -1,0 +1,91 @@
+"""The scripted experts' grasp check (both finger pads on the object) and re-grasp after a miss,
+and a whole TwoArmTransport expert episode, in the real simulator without cameras (the experts
+read privileged poses and contacts)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("robosuite")
+
+pytestmark = pytest.mark.sim
+
+
+def _lift_expert_missing_first(env, rng):
+    """A Lift expert whose first grasp closes 6 cm beside the cube; its check sends it back above
+    the cube for a second try (the mechanism the Transport arms use at the hand-over)."""
+    from lpsdata.experts import LiftExpert, _yaw_of_quat_wxyz
+
+    class MissFirst(LiftExpert):
+        def build(self) -> list[dict]:
+            cube = np.array(self.sim.data.body_xpos[self.env.raw.cube_body_id])
+            aim = [cube + np.r_[0.06, 0.0, 0.0]]  # beside the cube, then the cube itself
+            yaw = self.grasp_yaw(_yaw_of_quat_wxyz(np.array(self.sim.data.body_xquat[self.env.raw.cube_body_id])),
+                                 np.pi / 2)
+            over = lambda: aim[0] + np.r_[0.0, 0.0, 0.08]
+            at = lambda: aim[0] + np.r_[0.0, 0.0, self.grip.grasp_dz]
+            self.tries_seen = []
+
+            def missed() -> None:
+                self.tries_seen.append(self.holding(self.env.raw.cube))
+                aim[0] = cube
+
+            return [
+                self.move(over, yaw, -1.0, tol=0.01, max_steps=80, label="over"),
+                self.move(at, yaw, -1.0, tol=0.006, max_steps=60),
+                {"kind": "gripper", "steps": self.grip.close_steps + 4, "target": at, "yaw": yaw, "gripper": 1.0,
+                 "check": lambda: self.holding(self.env.raw.cube), "retry": "over", "on_retry": missed},
+                self.move(lambda: cube + np.r_[0.0, 0.0, 0.15], yaw, 1.0, tol=0.01, max_steps=100,
+                          end_on_success=True),
+            ]
+
+    return MissFirst(env, rng)
+
+
+def test_holding_needs_both_pads_on_the_object_and_a_miss_is_grasped_again():
+    from lpsdata.sim import make_env
+
+    with make_env("Panda", "Lift", cameras=(), seed=0) as env:
+        expert = _lift_expert_missing_first(env, np.random.default_rng(0))
+        env.reset(4)
+        expert.reset()
+        expert.noise = 0.0
+        closed_beside, steps = None, 0
+        while not expert.done and steps < env.horizon:
+            env.step(expert.act())
+            steps += 1
+            if closed_beside is None and expert.i == 2 and expert.steps_in_phase == expert.phases[2]["steps"]:
+                closed_beside = expert.holding(env.raw.cube)  # fingers shut on air beside the cube
+        assert closed_beside is False and expert.tries_seen == [False]  # the miss was seen, retried once
+        assert expert.phases[2]["tries"] == 1
+        assert expert.holding(env.raw.cube) and env.success()  # the second grasp holds and lifts it
+
+
+@pytest.mark.slow
+def test_transport_expert_succeeds_with_the_wrist_clear_of_its_limits():
+    """Episode 3 of collection seed 0: the hammer lies head towards arm 0, so it must turn it by
+    about 180° before the hand-over. Arm 0's wrist used to reach its last joint's limit there and
+    stall short of the hand-over point (arm 1 then closed on air and arm 0 let go). Now the turn
+    is planned clear of the limit, arm 1 says "taken" only with both pads on the handle, and the
+    episode succeeds."""
+    from lpsdata.experts import make_expert
+    from lpsdata.sim import episode_seed, make_env
+
+    with make_env("Panda", "TwoArmTransport", cameras=()) as env:
+        s = episode_seed(0, 3)
+        expert = make_expert(env, np.random.default_rng([s, 1]))
+        env.reset(s)
+        expert.reset()
+        hammer = env.raw.transport.payload
+        margin, held_when_taken, steps = np.inf, None, 0
+        while not expert.done and steps < env.horizon:
+            env.step(expert.act())
+            steps += 1
+            q, lo, hi, _ = expert.arms[0].wrist()
+            margin = min(margin, q - lo, hi - q)
+            if held_when_taken is None and expert.flags["taken"]:
+                held_when_taken = expert.arms[1].holding(hammer)
+        assert env.success() and steps < env.horizon
+        assert held_when_taken is True
+        assert margin > 0.05  # never at the limit (it stopped there at 2.90 of 2.8973 before)
