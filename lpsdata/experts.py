@@ -538,7 +538,7 @@ class TwoArmTransportExpert(Expert):
     def reset(self) -> None:
         self.draw_style()
         self.done = False
-        self.flags: dict[str, bool] = {"presented": False, "taken": False, "released": False}
+        self.flags: dict[str, bool] = {"presented": False, "taken": False, "clear": False}
         r = self.rng
         raw = self.env.raw
         self.table_z = float(raw.table_offsets[0][2])
@@ -730,8 +730,8 @@ class TwoArmTransportExpert(Expert):
         ph += [arm.move(self.hammer_to(arm, goal), present_yaw, 1.0, tol=1.0,
                         until=lambda: self.flags["taken"], max_steps=400)]
         ph += [{"kind": "gripper", "steps": int(r.integers(10, 15)), "target": lambda: arm.eef_pos(),
-                "yaw": lambda: arm.eef_yaw(), "gripper": -1.0, "then": self.flag("released")}]
-        ph += [arm.move(back_off, lambda: arm.eef_yaw(), -1.0, tol=0.02, max_steps=40)]
+                "yaw": lambda: arm.eef_yaw(), "gripper": -1.0}]
+        ph += [arm.move(back_off, lambda: arm.eef_yaw(), -1.0, tol=0.02, max_steps=40, then=self.flag("clear"))]
         ph += [arm.move(home, lambda: arm.eef_yaw(), -1.0, tol=0.03, max_steps=60)]
         ph += [{"kind": "pause", "steps": 400, "gripper": -1.0, "end_on_success": True}]
         return ph
@@ -795,7 +795,16 @@ class TwoArmTransportExpert(Expert):
                            for h in options]
                 turn_to.append(options[0] if margins[0] >= min(margins[1], 0.5) else options[1])
             return turn_to[0]
-        carry_yaw = self.turn_hammer(arm, heading)
+        carry_to: list[float] = []
+
+        def carry_yaw() -> float:
+            # One turn of the hand, fixed when the carry starts: the hammer turns a little in the
+            # pads as it swings, and a hand steered by the hammer's heading would wind on after it.
+            if not carry_to:
+                _, d = self.hammer()
+                turn = _wrap(heading() - self.hammer_yaw(), 2 * np.pi) if np.hypot(d[0], d[1]) >= np.sqrt(0.5) else 0.0
+                carry_to.append(arm.eef_yaw() + turn)
+            return carry_to[0]
         carry = lambda: np.r_[tbin[:2] + aim, tz + r_carry]
         lower = lambda: np.r_[tbin[:2] + aim, tbin[2] + r_lower]
         aim, r_carry, r_lower = r.normal(0, 0.01, 2), r.uniform(0.28, 0.32), r.uniform(0.07, 0.09)
@@ -822,7 +831,8 @@ class TwoArmTransportExpert(Expert):
         ph += [{"kind": "gripper", "steps": arm.grip.close_steps + int(r.integers(2, 8)),
                 "target": h_held, "yaw": ryaw, "gripper": 1.0, "then": self.flag("taken"),
                 "check": lambda: arm.holding(hammer), "retry": "handle", "on_retry": missed, "retries": 3}]
-        ph += [arm.move(h_held, ryaw, 1.0, tol=1.0, until=lambda: self.flags["released"], max_steps=80)]
+        # still until arm 0's open hand is up off the handle: moving now would drag it along
+        ph += [arm.move(h_held, ryaw, 1.0, tol=1.0, until=lambda: self.flags["clear"], max_steps=100)]
         # at 60% of the pace: the hammer hangs from the pads, which hold no torque about their axis
         ph += [arm.move(self.hammer_to(arm, carry), carry_yaw, 1.0, tol=0.04, max_steps=200, slow=0.6)]
         ph += [arm.move(self.hammer_to(arm, lower), carry_yaw, 1.0, tol=0.015, max_steps=70, slow=0.6)]
