@@ -65,7 +65,10 @@ EXPERT_TASKS = {
     # The Robotiq 85 (UR5e, Kinova3) stops with its fingertips ~5.6 cm apart (its linkage
     # collides with itself in robosuite 1.5.2): it cannot close on the 3.2 cm handle.
     "NutAssemblySquare": ("Panda", "IIWA"),
-    "TwoArmTransport": ("Panda",),  # both arms the same robot
+    # Both arms the same robot. IIWA (Robotiq 140) not yet: in a first try its hand stopped
+    # 2.7 cm above the axis of the hammer's handle (lying on the start bin's floor) and closed
+    # without both pads on it, three grasps in a row.
+    "TwoArmTransport": ("Panda",),
 }
 
 
