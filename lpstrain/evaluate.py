@@ -46,7 +46,7 @@ import torch
 from lpsdata.errors import LpsError
 from lpsdata.sim import EVAL_HORIZON, make_env_from_dataset
 from lpstrain.data import target_spec
-from lpstrain.policy.rollout import BatchPlanner, EnvPool, rollout_batched, rollout_policy
+from lpstrain.policy.rollout import BatchPlanner, EnvPool, job_threads, rollout_batched, rollout_policy
 from lpstrain.report import write_results
 from lpstrain.runs import find_checkpoint, resolve_device, seed_everything
 from lpstrain.significance import steps_to_success
@@ -232,7 +232,6 @@ def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> di
     methods only runs the new ones. With ``eval.workers`` > 1 the remaining jobs run in that
     many processes; with ``eval.envs`` > 1 each job's episodes run in that many simulator
     processes (:func:`run_job`)."""
-    import os
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from multiprocessing import get_context
 
@@ -270,9 +269,7 @@ def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> di
         done[method, seed] = res
 
     workers = min(ec.workers, len(todo))
-    # a job with simulator processes shares the cores with them
-    procs = workers * (min(ec.envs, ec.episodes) + 1 if ec.envs > 1 and ec.episodes > 1 else 1)
-    threads = max(1, (os.cpu_count() or 1) // procs) if procs > 1 else None
+    threads = job_threads(workers, ec.envs, ec.episodes)  # a job with simulator processes shares the cores with them
     if workers <= 1:
         for method, seed, key in todo:
             keep(method, seed, key, run_job(cfg, method, seed, video_dir(method, seed), threads=threads))

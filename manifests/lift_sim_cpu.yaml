@@ -32,11 +32,12 @@
 #   pretrain 2000 steps (once)                                   ~7 min
 #   6 policies x 6000 steps                                      ~2.6 h
 #   6 selections x 6 checkpoints x 20 dev episodes (~12-16 s each: early checkpoints fail more
-#   and a failure runs 400 steps)                                ~2.4-3.2 h (1.2-1.6 h with 2 workers)
+#   and a failure runs 400 steps)                                ~2.4-3.2 h (1.0-1.3 h batched on both cores)
 #   6 x (finetune 2000 + scratch 4000 + 2 values x 500 steps)    ~2.5 h
-#   test: 6 rows x 3 seeds x 50 episodes (~12-13 s each)         ~3.1 h (1.6 h with 2 workers)
-# about 11-12 h of single-process time, 8-9 h of wall-clock time with eval.workers 2 (the
-# previous grid, one training seed and a 120-step cap, took about 80 min). An estimate from
+#   test: 6 rows x 3 seeds x 50 episodes (~12-13 s each)         ~3.1 h (1.3 h batched on both cores)
+# about 11-12 h of single-process time, 7.5-8.5 h of wall-clock time with evaluation batched over
+# eval.envs 4 simulator processes (eval_speed.json: 1.24x the episodes/min of two processes). The
+# previous grid (one training seed, a 120-step cap) took about 80 min. An estimate from
 # those per-step figures, not a measurement. Everything resumes: re-run the command after a stop.
 #
 # Why the wrist camera: a world model of the 32 px agentview image (the first version of this
@@ -109,7 +110,7 @@ eval:
   split: test
   episodes: 25
   seeds: [0, 1]
-  workers: 2
+  workers: 1  # one job at a time, its episodes in eval.envs (default 4) simulator processes
   num_plans: 16
   execute_steps: 8
   videos: 1

@@ -74,7 +74,7 @@ eval:
   split: dev
   episodes: 25
   seeds: [0, 1]
-  workers: 2
+  workers: 1  # one job at a time, its episodes in eval.envs (default 4) simulator processes
   num_plans: 16
   execute_steps: 8
   videos: 1

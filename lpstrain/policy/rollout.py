@@ -296,6 +296,14 @@ def _sim_worker(conn, make: Callable[[], Any]) -> None:
         conn.close()
 
 
+def job_threads(workers: int, envs: int, episodes: int) -> int | None:
+    """Torch threads of each of ``workers`` processes that run evaluation jobs, each with
+    ``min(envs, episodes)`` simulator processes of its own when that is > 1 (they share the
+    cores): ``None`` (keep the current count) for one process alone."""
+    procs = workers * (min(envs, episodes) + 1 if envs > 1 and episodes > 1 else 1)
+    return max(1, (os.cpu_count() or 1) // procs) if procs > 1 else None
+
+
 class EnvPool:
     """``n`` simulator processes (spawned, one thread each), each with its own env built by
     ``make()`` (a picklable callable, e.g. a ``functools.partial`` of

@@ -20,6 +20,8 @@ point of training.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import os
 from collections.abc import Callable
@@ -27,12 +29,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from lpsdata.errors import LpsError
 from lpsdata.sim import make_env_from_dataset
 from lpstrain.data import target_spec
 from lpstrain.distributed import barrier, init_distributed
-from lpstrain.policy.rollout import rollout_policy
+from lpstrain.policy.rollout import EnvPool, job_threads, rollout_batched, rollout_policy
 from lpstrain.runs import resolve_device, seed_everything
 from lpstrain.training import load_checkpoint, require_done
 
@@ -82,26 +85,26 @@ def checkpoint_key(ckpt: Path, episodes: int, max_steps: int, base_seed: int, st
 def rollout_checkpoints(cfg, ckpts: list[str], episodes: int, max_steps: int, base_seed: int,
                         position: int | None = None, threads: int | None = None,
                         on_result: Callable[[int, dict[str, Any]], None] | None = None) -> list[dict[str, Any]]:
-    """BC rollouts of each checkpoint on the same dev episodes, in one simulator of their own;
-    ``on_result(i, result)`` is called as checkpoint ``i`` finishes."""
-    import torch
-
+    """BC rollouts of each checkpoint on the same dev episodes, in one simulator of their own
+    (``eval.envs`` > 1: that many simulator processes, batched as in ``lps eval``; the same
+    episodes); ``on_result(i, result)`` is called as checkpoint ``i`` finishes."""
     if threads:
         torch.set_num_threads(threads)
     device = resolve_device(cfg.device)
     policy = load_checkpoint(ckpts[0], "policy", device).model
-    env = make_env_from_dataset(target_spec(cfg), seed=base_seed, cameras=list(policy.cameras), horizon=max_steps)
+    make = functools.partial(make_env_from_dataset, target_spec(cfg), seed=base_seed, cameras=list(policy.cameras),
+                             horizon=max_steps)
+    envs = min(cfg.eval.envs, episodes)
+    rollout = rollout_batched if envs > 1 else rollout_policy
     out = []
-    try:
+    with EnvPool(make, envs) if envs > 1 else contextlib.closing(make()) as sim:
         for i, ckpt in enumerate(ckpts):
             policy = policy if i == 0 else load_checkpoint(ckpt, "policy", device).model
             seed_everything(base_seed)
-            out.append(rollout_policy(policy, env, episodes, seed=base_seed, max_steps=max_steps, video_dir=None,
-                                      videos=0, desc=f"select {Path(ckpt).name}", position=position))
+            out.append(rollout(policy, sim, episodes, seed=base_seed, max_steps=max_steps, video_dir=None, videos=0,
+                               desc=f"select {Path(ckpt).name}", position=position))
             if on_result is not None:
                 on_result(len(out) - 1, out[-1])
-    finally:
-        env.close()
     return out
 
 
@@ -173,11 +176,15 @@ def select_policy(cfg) -> Path:
         results[step] = res
 
     workers = min(cfg.eval.workers, len(todo))
-    if workers == 1:  # one simulator for every checkpoint; each result kept as it comes
-        rollout_checkpoints(cfg, [str(c) for _, c, _ in todo], pc.select_episodes, max_steps, base,
-                            on_result=lambda i, r: keep(todo[i][0], todo[i][2], r))
+    threads = job_threads(workers, cfg.eval.envs, pc.select_episodes)
+    if workers == 1:  # one simulator (or pool) for every checkpoint; each result kept as it comes
+        before = torch.get_num_threads()
+        try:
+            rollout_checkpoints(cfg, [str(c) for _, c, _ in todo], pc.select_episodes, max_steps, base, threads=threads,
+                                on_result=lambda i, r: keep(todo[i][0], todo[i][2], r))
+        finally:
+            torch.set_num_threads(before)
     elif workers > 1:
-        threads = max(1, (os.cpu_count() or 1) // workers)
         chunks = [todo[i::workers] for i in range(workers)]
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
             futures = {pool.submit(rollout_checkpoints, cfg, [str(c) for _, c, _ in chunk], pc.select_episodes, max_steps,

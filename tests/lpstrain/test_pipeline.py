@@ -149,6 +149,26 @@ def test_eval_in_several_simulator_processes_gives_the_same_results(tmp_path, qu
     assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "one" / "per_seed").iterdir()} == before
 
 
+def test_policy_selection_rollouts_in_several_simulator_processes_are_the_same(quickstart):
+    """The dev rollouts of checkpoint selection with eval.envs=2 are eval.envs=1's episodes."""
+    from lpstrain.config import load_config
+    from lpstrain.evaluate import split_base_seed
+    from lpstrain.policy.select import kept_checkpoints, rollout_checkpoints
+
+    root, _, _ = quickstart
+    cfg = load_config(root / "tiny.yaml", [f"store={root / 'qs' / 'store.zarr'}", f"runs_dir={root / 'qs' / 'runs'}",
+                                            "eval.envs=1"])
+    ckpts = [str(c) for _, c in kept_checkpoints(cfg.run_dir("policy"))][-2:]
+    base = split_base_seed("dev", 0)
+    one = rollout_checkpoints(cfg, ckpts, 2, 10, base)
+    cfg.eval.envs = 2
+    got = []
+    two = rollout_checkpoints(cfg, ckpts, 2, 10, base, on_result=lambda i, r: got.append(i))
+    assert len(one) == len(ckpts) and got == list(range(len(ckpts)))
+    for a, b in zip(one, two):
+        assert (a["successes"], a["lengths"], a["seeds"]) == (b["successes"], b["lengths"], b["seeds"])
+
+
 def test_eval_command_reuses_the_finished_results(quickstart):
     from typer.testing import CliRunner
 
