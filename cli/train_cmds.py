@@ -149,13 +149,13 @@ def quickstart(
     args: list[str] = typer.Argument(None, help="key=value overrides of manifests/quickstart.yaml (e.g. device=cuda)."),
 ) -> None:
     """The whole chain on a small embedded default: collect multi-robot Lift demos in robosuite,
-    compute flow, train all stages, evaluate BC vs LPS, print the table. About 10 minutes on 2
-    CPU cores; re-running resumes."""
+    compute flow, train all stages, evaluate BC vs LPS on 30 paired dev episodes, print the table.
+    About 27 minutes on 2 idle CPU cores; re-running resumes."""
     from lpstrain.quickstart import run_quickstart  # not at the top: torch, start-up time
 
     reject_dashed(args or [], "quickstart")
     typer.echo("lps quickstart: collect demos, flow, pretrain, policy, finetune, value, evaluation.")
-    typer.echo("This takes about 10 minutes on 2 idle CPU cores (up to 20 on a busy machine, less with a GPU). Re-running resumes.")
+    typer.echo("This takes about 27 minutes on 2 idle CPU cores (more on a busy machine, less with a GPU). Re-running resumes.")
     run_quickstart(out, list(args or []), log=typer.echo)
 
 

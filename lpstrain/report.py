@@ -168,11 +168,11 @@ def paired_against(rows_eps: dict[tuple, tuple[bool, int]], bc_eps: dict[tuple, 
 def paired_verdict(c: dict[str, Any], label: str) -> str:
     """One plain sentence on what a :func:`paired_against` comparison can show."""
     lo, hi = 100 * c["ci_low"], 100 * c["ci_high"]
-    ci = f"the 95% paired interval of the difference is [{lo:+.1f}, {hi:+.1f}] points, McNemar p = {c['mcnemar_p']:.3g}"
+    ci = f"the 95% paired interval of the difference, [{lo:+.1f}, {hi:+.1f}] points,"
+    tail = f"(McNemar p = {c['mcnemar_p']:.3g}; {c['method_only']} episodes only {label} solved, {c['bc_only']} only BC)"
     if lo > 0 or hi < 0:
-        return f"{label} is {'above' if lo > 0 else 'below'} BC on these {c['pairs']} paired episodes: {ci}, which excludes 0."
-    return (f"These {c['pairs']} paired episodes cannot tell {label} from BC: {ci}, which includes 0 "
-            f"({c['method_only']} episodes only {label} solved, {c['bc_only']} only BC).")
+        return f"{label} is {'above' if lo > 0 else 'below'} BC on these {c['pairs']} paired episodes: {ci} excludes 0 {tail}."
+    return f"These {c['pairs']} paired episodes cannot tell {label} from BC: {ci} includes 0 {tail}."
 
 
 def paired_markdown(rows: list[dict[str, Any]], split: str | None) -> list[str]:

@@ -342,8 +342,8 @@ def test_eval_results_pair_each_method_with_bc_and_say_what_they_show(tmp_path):
     assert json.loads((tmp_path / "results.json").read_text())["methods"]["lps"]["vs_bc"] == c
     md = (tmp_path / "results.md").read_text()
     assert "### Against BC, paired over all dev episodes" in md
-    assert f"- LPS is above BC on these 10 paired episodes: the 95% paired interval of the difference is " \
-           f"[{100 * boot['low']:+.1f}, {100 * boot['high']:+.1f}] points" in md
+    assert f"- LPS is above BC on these 10 paired episodes: the 95% paired interval of the difference, " \
+           f"[{100 * boot['low']:+.1f}, {100 * boot['high']:+.1f}] points, excludes 0" in md
     assert "- These 10 paired episodes cannot tell LPS, vanilla value from BC" in md
     # results of other episodes are not paired, and the table says so
     results["methods"]["vanilla"]["per_seed"]["1"]["seeds"][0] += 1
