@@ -46,7 +46,7 @@ import torch
 from lpsdata.errors import LpsError
 from lpsdata.sim import EVAL_HORIZON, make_env_from_dataset
 from lpstrain.data import target_spec
-from lpstrain.policy.rollout import BatchPlanner, EnvPool, job_threads, rollout_batched, rollout_policy
+from lpstrain.policy.rollout import BatchPlanner, EnvPool, job_threads, rollout_batched, rollout_policy, torch_threads
 from lpstrain.report import write_results
 from lpstrain.runs import find_checkpoint, resolve_device, seed_everything
 from lpstrain.significance import steps_to_success
@@ -183,13 +183,8 @@ def run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int |
     ``eval.envs`` > 1 in that many simulator processes with the policy (and the steering
     planner) batched across them in this process (the same episodes and results). ``threads``:
     the torch threads of this process while the job runs."""
-    before = torch.get_num_threads()
-    if threads:
-        torch.set_num_threads(threads)
-    try:
+    with torch_threads(threads):
         return _run_job(cfg, method, seed, video_dir, position)
-    finally:
-        torch.set_num_threads(before)
 
 
 def _run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int | None) -> dict[str, Any]:

@@ -18,6 +18,7 @@ and mean of the ``B`` plans' values and a bar per plan (:func:`lpsdata.viz.capti
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -166,6 +167,16 @@ def policy_planner(policy) -> Planner:
     return plan
 
 
+def check_rollout(policy, cameras: Sequence[str], episodes: int) -> None:
+    """The checks before a rollout: at least one episode, and every camera the policy reads
+    among those the env renders."""
+    if episodes < 1:
+        raise LpsError(f"episodes must be >= 1, got {episodes}")
+    missing = [c for c in policy.cameras if c not in cameras]
+    if missing:
+        raise LpsError(f"the policy needs camera {missing[0]!r}; the env renders {cameras}")
+
+
 def rollout_policy(
     policy,
     env: Any,
@@ -186,11 +197,7 @@ def rollout_policy(
     episodes to ``video_dir`` when given. Returns ``{success_rate, successes, lengths,
     seeds, episodes}``. ``position``: the progress bar's line, for rollouts run side by side.
     ``observer_cameras``: what ``observer`` reads on every frame (see :func:`run_episode`)."""
-    if episodes < 1:
-        raise LpsError(f"episodes must be >= 1, got {episodes}")
-    missing = [c for c in policy.cameras if c not in env.cameras]
-    if missing:
-        raise LpsError(f"the policy needs camera {missing[0]!r}; the env renders {env.cameras}")
+    check_rollout(policy, env.cameras, episodes)
     plan = planner or policy_planner(policy)
     successes, lengths, seeds = [], [], []
     bar = tqdm(range(episodes), desc=desc, unit="ep", dynamic_ncols=True, position=position)
@@ -302,6 +309,18 @@ def job_threads(workers: int, envs: int, episodes: int) -> int | None:
     cores): ``None`` (keep the current count) for one process alone."""
     procs = workers * (min(envs, episodes) + 1 if envs > 1 and episodes > 1 else 1)
     return max(1, (os.cpu_count() or 1) // procs) if procs > 1 else None
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None):
+    """torch's thread count set to ``n`` inside the block (``None``: unchanged), restored after."""
+    before = torch.get_num_threads()
+    if n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 class EnvPool:
@@ -435,11 +454,7 @@ def rollout_batched(
 
     ``groups``: the envs are split into that many groups, each deciding when all its running
     envs wait for a decision; with 2 groups one group steps while the policy plans for the other."""
-    if episodes < 1:
-        raise LpsError(f"episodes must be >= 1, got {episodes}")
-    missing = [c for c in policy.cameras if c not in pool.cameras]
-    if missing:
-        raise LpsError(f"the policy needs camera {missing[0]!r}; the env renders {pool.cameras}")
+    check_rollout(policy, pool.cameras, episodes)
     planner = planner or BatchPlanner(policy)
     to = policy.obs_horizon
     results: list[dict[str, Any] | None] = [None] * episodes

@@ -35,7 +35,7 @@ from lpsdata.errors import LpsError
 from lpsdata.sim import make_env_from_dataset
 from lpstrain.data import target_spec
 from lpstrain.distributed import barrier, init_distributed
-from lpstrain.policy.rollout import EnvPool, job_threads, rollout_batched, rollout_policy
+from lpstrain.policy.rollout import EnvPool, job_threads, rollout_batched, rollout_policy, torch_threads
 from lpstrain.runs import resolve_device, seed_everything
 from lpstrain.training import load_checkpoint, require_done
 
@@ -178,12 +178,9 @@ def select_policy(cfg) -> Path:
     workers = min(cfg.eval.workers, len(todo))
     threads = job_threads(workers, cfg.eval.envs, pc.select_episodes)
     if workers == 1:  # one simulator (or pool) for every checkpoint; each result kept as it comes
-        before = torch.get_num_threads()
-        try:
-            rollout_checkpoints(cfg, [str(c) for _, c, _ in todo], pc.select_episodes, max_steps, base, threads=threads,
+        with torch_threads(threads):
+            rollout_checkpoints(cfg, [str(c) for _, c, _ in todo], pc.select_episodes, max_steps, base,
                                 on_result=lambda i, r: keep(todo[i][0], todo[i][2], r))
-        finally:
-            torch.set_num_threads(before)
     elif workers > 1:
         chunks = [todo[i::workers] for i in range(workers)]
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:

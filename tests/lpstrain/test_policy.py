@@ -26,13 +26,7 @@ CAMS = ("agentview", "wrist")
 LENGTHS = [30, 22, 26]
 
 
-@pytest.fixture(autouse=True)
-def _threads():
-    # one thread: tiny ops on a busy 2-core machine are much faster without OpenMP spinning
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture

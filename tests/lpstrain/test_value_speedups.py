@@ -19,12 +19,7 @@ A, P, H = 7, 9, 8
 CAMS = ["agentview", "robot0_eye_in_hand"]
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _models():

@@ -37,13 +37,7 @@ def keep_presets():
     wm_config.PRESETS.update(saved)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    # 2 threads on a busy 2-core machine spend most of a tiny model's step waiting on each other
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def tiny_model(action_dim: int = 7, use_flow: bool = False) -> WorldModel:

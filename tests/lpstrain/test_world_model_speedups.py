@@ -13,12 +13,7 @@ from lpstrain.world_model.model import WorldModel, to_float_images
 A = 7
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def _config(**sizes) -> WorldModelConfig:
