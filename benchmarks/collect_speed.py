@@ -9,6 +9,8 @@ Rows (steps/s, two cameras agentview + robot0_eye_in_hand):
 * ``bare_env_step`` (the baseline): the same :class:`lpsdata.sim.SimEnv` (same robot, task,
   cameras, size, controller, fast render), resetting to each collected episode's seed and
   stepping through its stored actions, nothing else. Goal: collect / bare >= 0.9.
+* ``collect_workers``: the same collection with ``workers=N`` simulator processes (``--workers``,
+  default 2), same seed, so the same episodes (checked); reported against ``collect`` as a ratio.
 * ``robosuite_camera_obs`` (reference): robosuite's own camera observables at the same size
   (``use_camera_obs=True``, its default MSAA renderer, ``hard_reset=False``), same actions.
 
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -34,6 +37,7 @@ def main() -> None:
     p.add_argument("--image-size", type=int, default=84)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--rounds", type=int, default=2, help="alternating collect/bare rounds (median reported)")
+    p.add_argument("--workers", type=int, default=2, help="simulator processes of the collect_workers row")
     p.add_argument("--out", default=str(Path(__file__).parent / "results" / "collect_speed.json"))
     args = p.parse_args()
 
@@ -43,7 +47,7 @@ def main() -> None:
 
     cams = list(DEFAULT_CAMERAS)
     # Rounds alternate the two loops so that a change of machine load hits both alike.
-    collect_rates, bare_rates = [], []
+    collect_rates, bare_rates, worker_rates = [], [], []
     for rnd in range(args.rounds):
         with tempfile.TemporaryDirectory() as tmp:
             store = Path(tmp) / "bench.zarr"
@@ -55,6 +59,15 @@ def main() -> None:
                 ds = s[r["dataset"]]
                 eps = [(ds.episode_meta(i)["seed"], ds.read("action", *ds.episode_bounds(i))) for i in range(ds.num_episodes)]
                 size_on_disk = ds.nbytes_on_disk()
+            par = Path(tmp) / "workers.zarr"
+            rp = collect_robosuite(par, task=args.task, robot=args.robot, episodes=args.episodes, cameras=cams,
+                                   image_size=args.image_size, seed=args.seed + rnd, progress=False, workers=args.workers)
+            worker_rates.append(rp["frames"] / rp["seconds"])
+            with Store.open(par) as s:
+                same = all(np.array_equal(s[r["dataset"]].read("action", *s[r["dataset"]].episode_bounds(i)), a)
+                           for i, (_, a) in enumerate(eps)) and s[r["dataset"]].num_episodes == len(eps)
+            if not same:
+                raise SystemExit("collect_workers stored other episodes than collect: a bug")
         env = make_env(args.robot, args.task, cams, args.image_size, seed=args.seed + rnd)
         t0 = time.perf_counter()
         n = 0
@@ -65,7 +78,8 @@ def main() -> None:
                 n += 1
         bare_rates.append(n / (time.perf_counter() - t0))
         env.close()
-        print(f"round {rnd}: collect {collect_rates[-1]:.1f} steps/s, bare env.step {bare_rates[-1]:.1f} steps/s", flush=True)
+        print(f"round {rnd}: collect {collect_rates[-1]:.1f} steps/s, {args.workers} workers {worker_rates[-1]:.1f} steps/s, "
+              f"bare env.step {bare_rates[-1]:.1f} steps/s", flush=True)
     collect_sps, bare_sps = float(np.median(collect_rates)), float(np.median(bare_rates))
 
     import robosuite
@@ -96,6 +110,11 @@ def main() -> None:
         "collect_steps_per_s": round(collect_sps, 2),
         "bare_env_step_steps_per_s": round(bare_sps, 2),
         "ratio_collect_over_bare": round(collect_sps / bare_sps, 3),
+        "workers": args.workers,
+        "collect_workers_steps_per_s_rounds": [round(x, 2) for x in worker_rates],
+        "collect_workers_steps_per_s": round(float(np.median(worker_rates)), 2),
+        "ratio_workers_over_collect": round(float(np.median(worker_rates)) / collect_sps, 3),
+        "cores": len(os.sched_getaffinity(0)),
         "robosuite_camera_obs_steps_per_s": round(ref_sps, 2),
         "store_bytes_per_frame": round(size_on_disk / max(1, r["frames"]), 1),
     }

@@ -27,6 +27,7 @@ def collect_robosuite_cmd(
     horizon: Optional[int] = typer.Option(None, "--horizon", help="Max steps per episode (default 200 Lift, 400 PickPlaceCan and NutAssemblySquare, 700 TwoArmTransport)."),
     control_freq: int = typer.Option(20, "--control-freq", help="Control frequency in Hz (the stored fps)."),
     keep_failed: bool = typer.Option(False, "--keep-failed", help="Also store episodes where the expert failed."),
+    workers: int = typer.Option(1, "--workers", "-j", help="Simulator processes (the simulator is single-threaded: up to one per core). The store is the same for any number."),
     quiet: bool = quiet_option(),
 ) -> None:
     """Collect scripted expert demos in robosuite (resumable: re-run the same command after a kill)."""
@@ -35,7 +36,7 @@ def collect_robosuite_cmd(
     r = collect_robosuite(
         store, task=task, robot=robot, episodes=episodes, dataset=dataset,
         cameras=parse_cameras(cameras) or DEFAULT_CAMERAS.split(","), image_size=parse_image_size(image_size), seed=seed, horizon=horizon, control_freq=control_freq,
-        keep_failed=keep_failed, progress=not quiet,
+        keep_failed=keep_failed, progress=not quiet, workers=workers,
     )
     typer.echo(
         f"{r['dataset']}: {r['stored']} episodes stored for seed {seed} ({r['successes']}/{r['attempted']} "

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from lpsdata.errors import LpsError
 from lpsdata.flow import compute_flow
+from lpsdata.sources.ingest import default_workers
 from lpsdata.sources.robosuite import collect_robosuite
 from lpsdata.stats import compute_stats
 from lpsdata.store import Store
@@ -54,7 +55,7 @@ def run_quickstart(out: str | Path = "runs/quickstart", overrides: list[str] | N
     log(f"[1/4] collecting scripted Lift demos into {store}")
     for robot, n in [*[(r, data.pretrain_episodes) for r in data.pretrain_robots], (data.target_robot, data.target_episodes)]:
         r = collect_robosuite(store, task="Lift", robot=robot, episodes=n, cameras=list(data.cameras),
-                              image_size=data.image_size, seed=cfg.seed, progress=True)
+                              image_size=data.image_size, seed=cfg.seed, progress=True, workers=default_workers())
         log(f"      {r['dataset']}: {r['stored']} episodes")
 
     log("[2/4] optical flow and statistics")

@@ -31,9 +31,11 @@ is the initial state) when the source has states. ``provenance["env"]`` holds th
 
 from __future__ import annotations
 
+import atexit
 import json
 import re
 import time
+from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -152,9 +154,14 @@ def collect_robosuite(
     keep_failed: bool = False,
     max_attempts: int | None = None,
     progress: bool = True,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Collect ``episodes`` scripted demos of ``task`` on ``robot`` into dataset ``dataset``
     (default ``<task>_<robot>``) of the store at ``store_path`` (created if missing).
+
+    ``workers`` > 1 runs the episodes in that many simulator processes (the simulator is
+    single-threaded); they are stored in index order, so the store is the same for any
+    ``workers``, frame for frame.
 
     Without ``keep_failed`` only successful episodes are stored and collection goes on until
     ``episodes`` of this seed are stored (at most ``max_attempts`` tries, default
@@ -174,6 +181,8 @@ def collect_robosuite(
     cams = parse_cameras(cameras)
     if not cams:
         raise LpsError("--cameras must name at least one camera")
+    if workers < 1:
+        raise LpsError(f"--workers must be >= 1, got {workers}")
     max_attempts = 3 * episodes + 10 if max_attempts is None else max_attempts
 
     env = make_env(robot, task, cams, image_size, seed=seed, horizon=horizon, control_freq=control_freq)
@@ -191,25 +200,33 @@ def collect_robosuite(
             start = done_idx[-1] + 1 if done_idx else 0
             attempted = successes = frames = 0
             bar = tqdm(total=episodes, initial=min(stored, episodes), unit="ep", desc=f"{name}", disable=not progress)
-            i = start
-            while stored < episodes and attempted < max_attempts:
-                ep_seed = episode_seed(seed, i)
-                expert = make_expert(env, np.random.default_rng([ep_seed, 1]))
-                rec = run_episode(env, expert, ep_seed, record=True)
-                attempted += 1
-                successes += int(rec["success"])
-                if rec["success"] or keep_failed:
-                    ep = _episode_from_record(rec, cams, collect_source_id(task, robot, seed, i), ep_seed,
-                                              {"index": i, "base_seed": seed, "style": _style(expert)})
-                    if ds.append_episode(ep):
+            indices = range(start, start + max_attempts)
+            if workers > 1 and stored < episodes:
+                env.close()  # the spec is taken; the workers build their own
+                env = None
+                attempts = _attempts_in_processes(
+                    indices, workers, dict(robot=robot, task=task, cameras=cams, image_size=image_size, seed=seed,
+                                           horizon=horizon, control_freq=control_freq))
+            else:
+                attempts = (_attempt(env, task, robot, seed, i) for i in indices)
+            try:
+                while stored < episodes:
+                    success, ep = next(attempts, (None, None))
+                    if ep is None:  # max_attempts reached
+                        break
+                    attempted += 1
+                    successes += int(success)
+                    if (success or keep_failed) and ds.append_episode(ep):
                         stored += 1
-                        frames += rec["length"]
+                        frames += ep.length
                         bar.update(1)
-                bar.set_postfix(success=f"{successes}/{attempted}")
-                i += 1
-            bar.close()
+                    bar.set_postfix(success=f"{successes}/{attempted}")
+            finally:
+                attempts.close()
+                bar.close()
     finally:
-        env.close()
+        if env is not None:
+            env.close()
     if stored < episodes:
         raise LpsError(
             f"{name}: only {stored} of {episodes} episodes stored after {attempted} attempts "
@@ -219,6 +236,63 @@ def collect_robosuite(
         "dataset": name, "stored": stored, "attempted": attempted, "successes": successes,
         "frames": frames, "seconds": time.perf_counter() - t0,
     }
+
+
+def _attempt(env: Any, task: str, robot: str, seed: int, i: int) -> tuple[bool, Episode]:
+    """Episode ``i`` of base seed ``seed``: the expert's run from its own seed, as an Episode."""
+    ep_seed = episode_seed(seed, i)
+    expert = make_expert(env, np.random.default_rng([ep_seed, 1]))
+    rec = run_episode(env, expert, ep_seed, record=True)
+    ep = _episode_from_record(rec, list(env.cameras), collect_source_id(task, robot, seed, i), ep_seed,
+                              {"index": i, "base_seed": seed, "style": _style(expert)})
+    return bool(rec["success"]), ep
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(env_kw: dict[str, Any]) -> None:
+    _WORKER["env"] = make_env(env_kw["robot"], env_kw["task"], env_kw["cameras"], env_kw["image_size"],
+                              seed=env_kw["seed"], horizon=env_kw["horizon"], control_freq=env_kw["control_freq"])
+    _WORKER["kw"] = env_kw
+    atexit.register(_WORKER["env"].close)  # the GL context goes before the interpreter's teardown
+
+
+def _worker_attempt(i: int) -> tuple[bool, Episode]:
+    kw = _WORKER["kw"]
+    return _attempt(_WORKER["env"], kw["task"], kw["robot"], kw["seed"], i)
+
+
+def _attempts_in_processes(indices: Sequence[int], workers: int, env_kw: dict[str, Any]) -> Iterator[tuple[bool, Episode]]:
+    """:func:`_attempt` over ``indices`` in ``workers`` spawned simulator processes, results in
+    index order; at most ``2 * workers`` episodes in flight, the rest cancelled when the caller
+    stops reading."""
+    import multiprocessing as mp  # noqa: PLC0415
+    from concurrent.futures import ProcessPoolExecutor  # noqa: PLC0415
+    from concurrent.futures.process import BrokenProcessPool  # noqa: PLC0415
+
+    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init, initargs=(env_kw,))
+    pending: deque = deque()
+    todo = iter(indices)
+    try:
+        for i in todo:
+            pending.append(pool.submit(_worker_attempt, i))
+            if len(pending) >= 2 * workers:
+                break
+        while pending:
+            try:
+                result = pending.popleft().result()
+            except BrokenProcessPool as e:
+                raise LpsError(
+                    f"a simulator process died ({e}); the episodes stored so far are kept. A script that collects "
+                    "with workers > 1 must start from an `if __name__ == \"__main__\":` block (processes are spawned)"
+                ) from None
+            yield result
+            nxt = next(todo, None)
+            if nxt is not None:
+                pending.append(pool.submit(_worker_attempt, nxt))
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _style(expert: Any) -> dict[str, float]:

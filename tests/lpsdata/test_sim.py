@@ -139,6 +139,28 @@ def test_collect_is_deterministic_and_resumes(tmp_path, collected):
     assert again["attempted"] == 0 and again["stored"] == 2
 
 
+def test_collect_in_processes_stores_the_same_episodes(tmp_path, collected):
+    """Two simulator processes: the same episodes in the same order as one process, frame for
+    frame; the episodes still in flight when enough are stored are dropped, not stored."""
+    from lpsdata.sources.robosuite import collect_robosuite
+
+    full, _ = collected
+    a = tmp_path / "a.zarr"
+    r = collect_robosuite(a, task="Lift", robot="Panda", cameras=CAMS, image_size=32, seed=3, episodes=2,
+                          progress=False, workers=2)
+    assert r["stored"] == 2 and r["attempted"] == 2
+    with Store.open(a) as sa, Store.open(full) as sb:
+        assert sa["Lift_Panda"].num_episodes == 2
+        for i in range(2):
+            ea, eb = sa["Lift_Panda"].episode(i), sb["Lift_Panda"].episode(i)
+            for key in ("action", "image_agentview", "image_robot0_eye_in_hand", "state", "proprio"):
+                np.testing.assert_array_equal(ea[key], eb[key], err_msg=key)
+            assert sa["Lift_Panda"].episode_meta(i) == sb["Lift_Panda"].episode_meta(i)
+    with pytest.raises(LpsError, match="--workers"):
+        collect_robosuite(a, task="Lift", robot="Panda", cameras=CAMS, image_size=32, seed=3, episodes=2,
+                          progress=False, workers=0)
+
+
 def test_collect_errors_leave_no_store(tmp_path):
     from lpsdata.sources.robosuite import collect_robosuite
 
