@@ -123,6 +123,8 @@ class CollectRecipe:
     """Collection base seed (episode ``i`` resets with ``episode_seed(seed, i)``; in ``[0, 1_000_000)``)."""
     horizon: int | None = None
     """Collection horizon (default: the task's ``lpsdata.sim.DEFAULT_HORIZON``)."""
+    workers: int = 1
+    """Simulator processes (``--workers``; the store is the same for any number)."""
 
 
 @dataclass

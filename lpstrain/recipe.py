@@ -51,7 +51,8 @@ def build_store(cfg, log: Callable[[str], None] = print, progress: bool = True) 
             continue
         log(f"store: collecting {c.episodes - have} {c.task} demos of {c.robot} into {name}")
         r = collect_robosuite(store, task=c.task, robot=c.robot, episodes=c.episodes, dataset=name, cameras=c.cameras,
-                              image_size=c.image_size, seed=c.seed, horizon=c.horizon, progress=progress)
+                              image_size=c.image_size, seed=c.seed, horizon=c.horizon, progress=progress,
+                              workers=c.workers)
         report["collect"].append({"dataset": name, "stored": r["stored"] - have})
     for i, g in enumerate(recipe.ingest):
         if not Path(g.path).is_file():

@@ -117,10 +117,10 @@ eval:
 train_seeds: [0, 1, 2]
 store_recipe:
   collect:
-    - {task: Lift, robot: IIWA, episodes: 100, image_size: 84, seed: 0}
-    - {task: Lift, robot: UR5e, episodes: 100, image_size: 84, seed: 0}
-    - {task: Lift, robot: Kinova3, episodes: 100, image_size: 84, seed: 0}
-    - {task: Lift, robot: Panda, episodes: 50, image_size: 84, seed: 0}
+    - {task: Lift, robot: IIWA, episodes: 100, image_size: 84, seed: 0, workers: 2}
+    - {task: Lift, robot: UR5e, episodes: 100, image_size: 84, seed: 0, workers: 2}
+    - {task: Lift, robot: Kinova3, episodes: 100, image_size: 84, seed: 0, workers: 2}
+    - {task: Lift, robot: Panda, episodes: 50, image_size: 84, seed: 0, workers: 2}
   flow:
     - {camera: robot0_eye_in_hand, method: dis-medium}
   stats: true
