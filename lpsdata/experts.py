@@ -549,12 +549,15 @@ class TwoArmTransportExpert(Expert):
         # the far end, arm 1 the part next to the head, near the centre of mass (5.9 cm towards
         # the head), 11-14 cm apart (a Panda palm is 6.4 cm thick along the handle). The fingers'
         # pads hold no torque about their closing axis, so the hammer hangs ~20° head-down from
-        # arm 0's hand. The hand-over point is midway between the robots, at the edge of both
-        # arms' reach (each base is 0.81 m from it).
+        # arm 0's hand. The hand-over point is 3 cm from midway between the robots towards
+        # arm 1 (each base is 0.81 m from midway, the edge of a Panda's reach at this height):
+        # arm 1 grasps there and then carries, and at midway it was stretched out, its elbow
+        # at its limit, where the operational-space controller cannot bring the hand back
+        # towards the base (5 of 10 failures in 50 episodes); arm 0 only holds and lets go.
         # The handle is held out heading +y (towards arm 1), turned up to 0.4 rad off that where
         # the wrist's last joint would otherwise reach its limit (see plan_presentation).
         self.s0, self.s1 = r.uniform(-0.08, -0.065), r.uniform(0.045, 0.06)
-        self.mid = np.array([r.uniform(-0.03, 0.05), r.normal(0, 0.01), self.table_z + r.uniform(0.24, 0.3)])
+        self.mid = np.array([r.uniform(-0.03, 0.05), r.normal(0.03, 0.01), self.table_z + r.uniform(0.24, 0.3)])
         self.heading = np.pi / 2
         self.arms = [_TransportArm(self, i, np.random.default_rng(r.integers(2**63, size=2))) for i in (0, 1)]
         for arm in self.arms:

@@ -89,3 +89,32 @@ def test_transport_expert_succeeds_with_the_wrist_clear_of_its_limits():
         assert env.success() and steps < env.horizon
         assert held_when_taken is True
         assert margin > 0.05  # never at the limit (it stopped there at 2.90 of 2.8973 before)
+
+
+@pytest.mark.slow
+def test_transport_hand_over_leaves_arm_1_room_to_carry():
+    """Episode 12 of collection seed 0: with the hand-over point midway between the robots,
+    arm 1 reached the handle stretched out, its elbow (the Panda's fourth joint) at its limit,
+    and its carry stalled there, the hammer still in the air at step 700. The hand-over point
+    is now 3 cm towards arm 1: its elbow keeps clear of the limit and the episode succeeds."""
+    from lpsdata.experts import make_expert
+    from lpsdata.sim import episode_seed, make_env
+
+    with make_env("Panda", "TwoArmTransport", cameras=()) as env:
+        s = episode_seed(0, 12)
+        expert = make_expert(env, np.random.default_rng([s, 1]))
+        env.reset(s)
+        expert.reset()
+        robot = env.raw.robots[1]
+        joint = env.raw.sim.model.joint_name2id(robot.robot_joints[3])
+        lo, hi = env.raw.sim.model.jnt_range[joint]
+        margin, steps = np.inf, 0
+        while not expert.done and steps < env.horizon:
+            env.step(expert.act())
+            steps += 1
+            if expert.flags["taken"]:  # from the grasp at the hand-over through the carry
+                q = float(env.raw.sim.data.qpos[env.raw.sim.model.jnt_qposadr[joint]])
+                margin = min(margin, q - lo, hi - q)
+        print(f"elbow margin {margin:.4f}, {steps} steps")
+        assert env.success() and steps < env.horizon
+        assert margin > 0.1
