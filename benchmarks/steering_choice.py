@@ -14,6 +14,9 @@ actions: x, y, z, three rotations, gripper), beside the demo's own bias.
 
     python benchmarks/steering_choice.py runs/lift_sim_cpu_30 --store data/lift_sim.zarr \\
         [--value runs/lift_sim_cpu_30/value] [--episodes 30] [--plans 16] [--horizon 8]
+
+A grid with training seeds keeps each seed's runs in ``<stage>/seed<k>/``: ``--train-seed k``
+reads those (the policy, finetuned world model and value of training seed k).
 """
 
 from __future__ import annotations
@@ -59,13 +62,17 @@ def main() -> None:
     ap.add_argument("--plans", type=int, default=16)
     ap.add_argument("--horizon", type=int, default=8)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--train-seed", type=int, help="read RUN/<stage>/seed<k>/ (a grid with train_seeds)")
     ap.add_argument("--out", help="JSON results (default: print only)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     run = Path(args.run)
-    policy = load_checkpoint(args.policy or run / "policy", "policy").model
-    loaded_wm = load_checkpoint(run / "finetune", "world_model")
-    loaded_value = load_checkpoint(args.value or run / "value", "value")
+    sub = f"seed{args.train_seed}" if args.train_seed is not None else ""
+    args.policy = args.policy or run / "policy" / sub
+    args.value = args.value or run / "value" / sub
+    policy = load_checkpoint(args.policy, "policy").model
+    loaded_wm = load_checkpoint(run / "finetune" / sub, "world_model")
+    loaded_value = load_checkpoint(args.value, "value")
     wm = loaded_wm.model
     context = loaded_value.meta.get("context", 4)
     steer = Steering(wm, loaded_wm.normalizer, policy, loaded_value.model, num_plans=args.plans, horizon=args.horizon, context=context,
@@ -98,7 +105,7 @@ def main() -> None:
                 chosen_dev.append((d.plans[d.best] - d.plans.mean(0)).mean(0))
                 expert_dev.append((expert - d.plans.mean(0)).mean(0))
     summary = {k: round(float(np.nanmean([r[k] for r in rows])), 4) for k in rows[0]}
-    res = {"run": str(run), "policy": str(args.policy or run / "policy"), "value": str(args.value or run / "value"),
+    res = {"run": str(run), "train_seed": args.train_seed, "policy": str(args.policy), "value": str(args.value),
            "decisions": len(rows), "plans": args.plans, "horizon": args.horizon, "context": context, "mean": summary,
            "chosen_minus_mean_plan": np.round(np.mean(chosen_dev, 0), 4).tolist(),
            "expert_minus_mean_plan": np.round(np.mean(expert_dev, 0), 4).tolist()}

@@ -14,7 +14,9 @@
 # - BC converged and chosen on dev episodes: 6000 policy steps, a checkpoint every 1000, each
 #   rolled out on 20 dev episodes; the best one (policy.select: best_dev) is what BC and steering
 #   use. The learning curve lands in runs/<variant>/policy/seed<k>/selection/curve.{json,png}.
-#   (At 2000 steps BC was still climbing: benchmarks/results/bc_lift.json.)
+#   (At 2000 steps BC was still climbing: benchmarks/results/bc_lift.json. Under this manifest, training
+#   seed 0 at 30 demos: 15/40/80/90/95/95% dev success at 1k..6k steps, a plateau from 4k:
+#   benchmarks/results/lift_sim_cpu_protocol/.)
 # - Test episodes: 2 evaluation seeds x 25 episodes = 50 per training seed, the same 50 for every
 #   method and training seed (paired), at robomimic's Lift horizon of 400 steps
 #   (lpsdata.sim.EVAL_HORIZON; eval.max_steps unset). Reported: mean ± std over training seeds,
