@@ -125,6 +125,7 @@ def experiment(
     manifest: str = typer.Argument(..., help="Manifest with a `grid` of variants (e.g. manifests/lift_sim.yaml)."),
     args: list[str] = typer.Argument(None, help="key=value overrides applied to every variant."),
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),
+    finished: bool = typer.Option(False, "--finished", help="Train and evaluate nothing: write the table of the (variant, training seed) runs whose test evaluation has finished to runs/<experiment>/experiment_partial/ (e.g. while the grid runs on), listing what has not."),
 ) -> None:
     """Run a grid of variants under the evaluation protocol and write one results table to
     runs/<experiment>/experiment/: build what the store is missing (the manifest's store_recipe),
@@ -132,10 +133,15 @@ def experiment(
     unchanged, see `lps train --help`), choose the policy checkpoint on dev episodes, evaluate on
     the test episodes, and report mean ± std over training seeds with paired statistics against BC."""
     # not at the top: start-up time of lps --help (torch)
-    from lpstrain.experiment import run_experiment
+    from lpstrain.experiment import report_finished, run_experiment
     from lpstrain.runs import replace_changed_runs
 
     reject_dashed(args or [], "experiment")
+    if finished:
+        out, _ = report_finished(manifest, list(args or []))
+        typer.echo((out / "results.md").read_text())
+        typer.echo(f"artifacts: {out}")
+        return
     with replace_changed_runs() if force else contextlib.nullcontext():
         out = run_experiment(manifest, list(args or []))
     typer.echo((out / "results.md").read_text())

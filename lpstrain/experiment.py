@@ -21,6 +21,7 @@ The protocol (DESIGN.md, "Evaluation protocol"):
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -126,3 +127,33 @@ def run_experiment(manifest: str | Path, overrides: list[str] | None = None, log
     out = Path(base.runs_dir) / base.name / "experiment"
     write_experiment(evals, out, manifest=str(manifest), name=base.name, task=base.data.target or "task")
     return out
+
+
+def report_finished(manifest: str | Path, overrides: list[str] | None = None) -> tuple[Path, list[str]]:
+    """The table of the (variant, training seed) runs whose test evaluation has finished, written
+    to ``<runs_dir>/<name>/experiment_partial/`` with nothing trained or evaluated (e.g. while the
+    grid runs on); ``results.md`` ends with what has not finished. Returns that directory and
+    those runs, one line each."""
+    overrides = list(overrides or [])
+    base = load_config(manifest, overrides)
+    evals, missing = [], []
+    for r in grid_runs(manifest, overrides):
+        f = r.cfg.run_dir("eval") / "results.json"
+        res = json.loads(f.read_text()) if f.is_file() else None
+        split = r.cfg.eval.split or "test"
+        if res is not None and res.get("split") == split and set(r.cfg.eval.methods) <= set(res.get("methods", {})):
+            evals.append((r, res))
+        else:
+            missing.append(f"{r.variant.label} ({r.cfg.name}), training seed {r.train_seed}: "
+                           f"{', '.join(r.cfg.eval.methods)} not evaluated on {split} episodes yet")
+    if not evals:
+        raise LpsError(f"{manifest}: no (variant, training seed) of the grid has finished its test evaluation yet")
+    out = Path(base.runs_dir) / base.name / "experiment_partial"
+    write_experiment(evals, out, manifest=str(manifest), name=base.name, task=base.data.target or "task")
+    doc = json.loads((out / "results.json").read_text())
+    doc["not_finished"] = missing
+    (out / "results.json").write_text(json.dumps(doc, indent=2))
+    if missing:
+        md = out / "results.md"
+        md.write_text(md.read_text() + "\n\nNot finished yet (left out of this table):\n" + "".join(f"- {m}\n" for m in missing))
+    return out, missing

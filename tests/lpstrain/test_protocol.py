@@ -440,6 +440,37 @@ def test_tiny_protocol_experiment_rerun_builds_and_trains_nothing(tiny_experimen
     assert {p: p.stat().st_mtime_ns for p in per_seed} == before  # no episode ran again
 
 
+@pytest.mark.sim
+def test_finished_runs_table_while_a_grid_runs_on(tiny_experiment, tmp_path):
+    """`lps experiment --finished`: the table of the training seeds whose test evaluation is
+    done, nothing trained or evaluated, the unfinished ones listed; an error when none is done."""
+    import os
+    import shutil
+
+    from lpstrain.experiment import report_finished
+
+    root, manifest, _, _ = tiny_experiment
+    shutil.copytree(root / "runs", tmp_path / "runs")
+    (tmp_path / "runs" / "lift_protocol_tiny_2" / "eval" / "seed1" / "results.json").unlink()
+    before = sorted((tmp_path / "runs").rglob("*"))
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        out, missing = report_finished(manifest)
+        doc = json.loads((out / "results.json").read_text())
+        assert out.name == "experiment_partial"
+        assert [r["method"] for r in doc["rows"]] == ["bc", "lps"] and doc["rows"][0]["train_seeds"] == [0]
+        assert len(missing) == 1 and "training seed 1" in missing[0] and doc["not_finished"] == missing
+        assert "Not finished yet" in (out / "results.md").read_text()
+        after = sorted(p for p in (tmp_path / "runs").rglob("*") if "experiment_partial" not in p.parts)
+        assert after == before  # nothing trained or evaluated
+        (tmp_path / "runs" / "lift_protocol_tiny_2" / "eval" / "seed0" / "results.json").unlink()
+        with pytest.raises(LpsError, match="no .* has finished its test evaluation"):
+            report_finished(manifest)
+    finally:
+        os.chdir(cwd)
+
+
 def test_camera_choice_grid_is_on_dev_and_reuses_the_table_runs():
     """The design choice (which camera the world model sees) is made on dev episodes, with the
     runs of the reported grid, and never writes into its test evaluations."""
