@@ -35,6 +35,8 @@ from lpstrain.stages import stage_function
 from lpstrain.training import value_run_name
 
 STEERING = ("lps", "vanilla", "bootstrap")
+REPORTED_SPLIT = "test"
+"""The evaluation split of an experiment's table where the manifest's ``eval.split`` is unset."""
 
 
 def stages_for(methods: list[str], from_pretrained: bool) -> list[str]:
@@ -112,7 +114,7 @@ def train_and_evaluate(run: SeedRun) -> dict[str, Any]:
             cfg.value.mode = stage.split(":")[1]
             stage = "value"
         stage_function(stage)(cfg)
-    return evaluate(cfg, cfg.run_dir("eval"), default_split="test")  # finished (method, seed) results are reused
+    return evaluate(cfg, cfg.run_dir("eval"), default_split=REPORTED_SPLIT)  # finished (method, seed) results are reused
 
 
 def run_experiment(manifest: str | Path, overrides: list[str] | None = None, log=print) -> Path:
@@ -140,7 +142,7 @@ def report_finished(manifest: str | Path, overrides: list[str] | None = None) ->
     for r in grid_runs(manifest, overrides):
         f = r.cfg.run_dir("eval") / "results.json"
         res = json.loads(f.read_text()) if f.is_file() else None
-        split = r.cfg.eval.split or "test"
+        split = r.cfg.eval.split or REPORTED_SPLIT
         if res is not None and res.get("split") == split and set(r.cfg.eval.methods) <= set(res.get("methods", {})):
             evals.append((r, res))
         else:
@@ -149,11 +151,6 @@ def report_finished(manifest: str | Path, overrides: list[str] | None = None) ->
     if not evals:
         raise LpsError(f"{manifest}: no (variant, training seed) of the grid has finished its test evaluation yet")
     out = Path(base.runs_dir) / base.name / "experiment_partial"
-    write_experiment(evals, out, manifest=str(manifest), name=base.name, task=base.data.target or "task")
-    doc = json.loads((out / "results.json").read_text())
-    doc["not_finished"] = missing
-    (out / "results.json").write_text(json.dumps(doc, indent=2))
-    if missing:
-        md = out / "results.md"
-        md.write_text(md.read_text() + "\n\nNot finished yet (left out of this table):\n" + "".join(f"- {m}\n" for m in missing))
+    write_experiment(evals, out, manifest=str(manifest), name=base.name, task=base.data.target or "task",
+                     not_finished=missing)
     return out, missing

@@ -334,8 +334,11 @@ def plot_policy_curves(rows: list[dict[str, Any]], path: Path) -> bool:
     return True
 
 
-def write_experiment(evals: list[tuple[Any, dict[str, Any]]], out: Path, manifest: str, name: str, task: str) -> list[dict[str, Any]]:
-    """``results.json``, ``results.md``, ``success.png`` (and ``policy_curves.png``) of an experiment."""
+def write_experiment(evals: list[tuple[Any, dict[str, Any]]], out: Path, manifest: str, name: str, task: str,
+                     not_finished: list[str] | None = None) -> list[dict[str, Any]]:
+    """``results.json``, ``results.md``, ``success.png`` (and ``policy_curves.png``) of an experiment.
+    A table of the runs finished so far names the others in ``not_finished`` (kept in the json,
+    listed under the table)."""
     rows = experiment_rows(evals)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -344,8 +347,13 @@ def write_experiment(evals: list[tuple[Any, dict[str, Any]]], out: Path, manifes
                           "vs_bc": f"paired bootstrap ({BOOTSTRAP_RESAMPLES} resamples, seed {BOOTSTRAP_SEED}) "
                                    "and McNemar's exact test over all paired episodes"},
            "rows": rows}
+    md = experiment_markdown(rows, name, task)
+    if not_finished is not None:
+        doc["not_finished"] = not_finished
+        if not_finished:
+            md += "\n\nNot finished yet (left out of this table):\n" + "".join(f"- {m}\n" for m in not_finished)
     (out / "results.json").write_text(json.dumps(doc, indent=2))
-    (out / "results.md").write_text(experiment_markdown(rows, name, task))
+    (out / "results.md").write_text(md)
     plot_experiment(rows, out / "success.png", f"{name}, {rows[0]['split']} episodes")
     plot_policy_curves(rows, out / "policy_curves.png")
     return rows

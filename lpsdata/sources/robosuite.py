@@ -185,7 +185,9 @@ def collect_robosuite(
         raise LpsError(f"--workers must be >= 1, got {workers}")
     max_attempts = 3 * episodes + 10 if max_attempts is None else max_attempts
 
-    env = make_env(robot, task, cams, image_size, seed=seed, horizon=horizon, control_freq=control_freq)
+    env_kw = dict(robot=robot, task=task, cameras=cams, image_size=image_size, seed=seed, horizon=horizon,
+                  control_freq=control_freq)
+    env = make_env(**env_kw)
     t0 = time.perf_counter()
     try:
         spec = sim_dataset_spec(
@@ -204,11 +206,9 @@ def collect_robosuite(
             if workers > 1 and stored < episodes:
                 env.close()  # the spec is taken; the workers build their own
                 env = None
-                attempts = _attempts_in_processes(
-                    indices, workers, dict(robot=robot, task=task, cameras=cams, image_size=image_size, seed=seed,
-                                           horizon=horizon, control_freq=control_freq))
+                attempts = _attempts_in_processes(indices, workers, env_kw)
             else:
-                attempts = (_attempt(env, task, robot, seed, i) for i in indices)
+                attempts = (_attempt(env, seed, i) for i in indices)
             try:
                 while stored < episodes:
                     success, ep = next(attempts, (None, None))
@@ -238,12 +238,12 @@ def collect_robosuite(
     }
 
 
-def _attempt(env: Any, task: str, robot: str, seed: int, i: int) -> tuple[bool, Episode]:
+def _attempt(env: Any, seed: int, i: int) -> tuple[bool, Episode]:
     """Episode ``i`` of base seed ``seed``: the expert's run from its own seed, as an Episode."""
     ep_seed = episode_seed(seed, i)
     expert = make_expert(env, np.random.default_rng([ep_seed, 1]))
     rec = run_episode(env, expert, ep_seed, record=True)
-    ep = _episode_from_record(rec, list(env.cameras), collect_source_id(task, robot, seed, i), ep_seed,
+    ep = _episode_from_record(rec, list(env.cameras), collect_source_id(env.task, env.robot, seed, i), ep_seed,
                               {"index": i, "base_seed": seed, "style": _style(expert)})
     return bool(rec["success"]), ep
 
@@ -252,15 +252,12 @@ _WORKER: dict[str, Any] = {}
 
 
 def _worker_init(env_kw: dict[str, Any]) -> None:
-    _WORKER["env"] = make_env(env_kw["robot"], env_kw["task"], env_kw["cameras"], env_kw["image_size"],
-                              seed=env_kw["seed"], horizon=env_kw["horizon"], control_freq=env_kw["control_freq"])
-    _WORKER["kw"] = env_kw
+    _WORKER["env"], _WORKER["seed"] = make_env(**env_kw), env_kw["seed"]
     atexit.register(_WORKER["env"].close)  # the GL context goes before the interpreter's teardown
 
 
 def _worker_attempt(i: int) -> tuple[bool, Episode]:
-    kw = _WORKER["kw"]
-    return _attempt(_WORKER["env"], kw["task"], kw["robot"], kw["seed"], i)
+    return _attempt(_WORKER["env"], _WORKER["seed"], i)
 
 
 def _attempts_in_processes(indices: Sequence[int], workers: int, env_kw: dict[str, Any]) -> Iterator[tuple[bool, Episode]]:
