@@ -75,7 +75,7 @@ def make_policy(preset: str) -> DiffusionPolicy:
 def make_steering(policy: DiffusionPolicy, preset: str, plans: int, execute: int) -> Steering:
     torch.manual_seed(1)
     cfg = load_config(None, [f"preset={preset}"])
-    wm = WorldModel(cfg.world_model, A, "agentview").eval()
+    wm = WorldModel(cfg.world_model, A, ["agentview"]).eval()
     value = RobustValue(wm.feature_dim, cfg.value.units, cfg.value.layers).eval()
     norm = Normalizer({"min": [-1.0] * A, "max": [1.0] * A}, "minmax")
     return Steering(wm, norm, policy, value, num_plans=plans, horizon=execute, context=4)

@@ -86,7 +86,7 @@ def _world_model_step(batch_size: int):
     is_first = np.zeros((batch_size, T), bool)
     is_first[:, 0] = True
     batch = {
-        "image": torch.from_numpy(img.astype(np.uint8)),
+        "image_agentview": torch.from_numpy(img.astype(np.uint8)),
         "action": torch.from_numpy(rng.uniform(-1, 1, (batch_size, T, A)).astype(np.float32)),
         "reward": torch.from_numpy((rng.random((batch_size, T)) < 0.05).astype(np.float32)),
         "is_first": torch.from_numpy(is_first),

@@ -81,14 +81,14 @@ def main() -> None:
     rows, chosen_dev, expert_dev = [], [], []
     with Store.open(args.store) as s:
         ds = s[args.dataset]
-        cam = f"image_{wm.camera}"
         for e in rng.choice(args.episodes, min(args.decisions, args.episodes), replace=False):
             a, b = ds.episode_bounds(int(e))
             for t in range(a + context, b - 2 * args.horizon, 15):
-                frames, acts = ds.array(cam)[t - context + 1 : t + 1], ds.array("action")[t - context : t]
+                frames = {c: ds.array(f"image_{c}")[t - context + 1 : t + 1] for c in wm.cameras}
+                acts = ds.array("action")[t - context : t]
                 steer.reset()
                 for i in range(context):
-                    steer.observe(frames[i], None if i == 0 else acts[i])
+                    steer.observe({c: f[i] for c, f in frames.items()}, None if i == 0 else acts[i])
                 obs = {f"image_{c}": ds.array(f"image_{c}")[t - policy.obs_horizon + 1 : t + 1] for c in policy.cameras}
                 if policy.uses_proprio:
                     obs["proprio"] = ds.array("proprio")[t - policy.obs_horizon + 1 : t + 1]

@@ -62,7 +62,7 @@ def main() -> None:
     act_norm = Normalizer({"min": [-1.0] * A, "max": [1.0] * A}, "minmax")
     prop_norm = Normalizer({"min": [-1.0] * P, "max": [1.0] * P}, "minmax")
     policy = DiffusionPolicy(cfg.policy, cams, A, act_norm, P, prop_norm).eval()
-    wm = WorldModel(cfg.world_model, A, "agentview").eval()
+    wm = WorldModel(cfg.world_model, A, ["agentview"]).eval()
     rv = RobustValue(wm.feature_dim, cfg.value.units, cfg.value.layers).eval()
     size = 84
     rng = np.random.default_rng(0)
@@ -77,7 +77,7 @@ def main() -> None:
            "policy_inference_steps": cfg.policy.inference_steps, "reference": args.reference, "rows": []}
     for B in args.plans:
         st = Steering(wm, act_norm, policy, rv, num_plans=B, horizon=args.horizon)
-        st.observe(frames["agentview"][-1], None)
+        st.observe({c: frames[c][-1] for c in wm.cameras}, None)
         with torch.no_grad():
             t_policy = best_of(lambda: policy.sample(batch, num_samples=B), args.repeats)
             t_steer = best_of(lambda: st.plan(obs), args.repeats)

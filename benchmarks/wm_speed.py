@@ -112,7 +112,7 @@ def make_batch(B: int, T: int, S: int, seed: int = 0) -> dict[str, np.ndarray]:
     is_first = np.zeros((B, T), bool)
     is_first[:, 0] = True
     return {
-        "image": img,
+        "image_agentview": img,
         "action": rng.uniform(-1, 1, (B, T, ACTION_DIM)).astype(np.float32),
         "reward": (rng.random((B, T)) < 0.05).astype(np.float32),
         "is_first": is_first,

@@ -72,6 +72,12 @@ class DataConfig:
     """Camera the world model sees (and whose flow is its pretraining action). For grasping, a
     wrist camera lets it see whether the object is between the fingers, which a small agentview
     image does not (the Lift manifests use ``robot0_eye_in_hand``; ``lift_sim_cpu.yaml`` says why)."""
+    extra_cameras: list[str] = field(default_factory=list)
+    """Further cameras of the target dataset that the finetuned world model sees beside
+    ``camera`` (e.g. the wrist camera beside a third-person ``camera``, whose flow pretraining
+    could use on video of other robots or people). Each has its own encoder, its embedding added
+    into the one latent through a gate that starts at 0 (finetuning starts from the pretrained
+    model), and its own decoder. Pretraining sees ``camera`` alone."""
     policy_cameras: list[str] = field(default_factory=lambda: ["agentview", "robot0_eye_in_hand"])
     """Cameras the diffusion policy sees."""
     num_workers: int = 0
@@ -311,7 +317,8 @@ def stage_keys(stage: str, config: dict[str, Any]) -> tuple[str, ...]:
         return ("seed", *TARGET_KEYS, "data.policy_cameras", "policy")
     if stage == "finetune":
         upstream = stage_keys("pretrain", config) if config.get("finetune", {}).get("from_pretrained") else ()
-        return tuple(dict.fromkeys((*upstream, "seed", *TARGET_KEYS, "data.camera", "world_model", "finetune")))
+        return tuple(dict.fromkeys((*upstream, "seed", *TARGET_KEYS, "data.camera", "data.extra_cameras", "world_model",
+                                         "finetune")))
     if stage == "value" or stage.startswith("value-"):
         return tuple(dict.fromkeys((*stage_keys("finetune", config), *stage_keys("policy", config), "value")))
     raise LpsError(f"unknown stage {stage!r} (valid: pretrain, policy, finetune, value)")

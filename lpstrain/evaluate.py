@@ -110,10 +110,11 @@ def load_steering(method: str, cfg, policy, device) -> Steering:
                     horizon=ec.execute_steps, weighting=ec.weighting, discount=ec.score_discount, context=context)
 
 
-def _wm_image(obs: dict[str, np.ndarray], camera: str) -> np.ndarray:
-    if f"image_{camera}" not in obs:
-        raise LpsError(f"the world model sees camera {camera!r}, which the evaluation env does not render")
-    return obs[f"image_{camera}"]
+def _wm_images(obs: dict[str, np.ndarray], cameras) -> dict[str, np.ndarray]:
+    missing = [c for c in cameras if f"image_{c}" not in obs]
+    if missing:
+        raise LpsError(f"the world model sees cameras {missing}, which the evaluation env does not render")
+    return {c: obs[f"image_{c}"] for c in cameras}
 
 
 def steering_planner(method: str, cfg, policy, device):
@@ -125,16 +126,16 @@ def steering_planner(method: str, cfg, policy, device):
 def steering_callbacks(steering: Steering):
     """(planner, observer, reset, the cameras the observer reads on every frame) that steer the
     episodes of :func:`rollout_policy` with ``steering``, one episode at a time."""
-    cam = steering.wm.camera
+    cams = list(steering.wm.cameras)
 
     def observe(obs: dict[str, np.ndarray], action: np.ndarray | None) -> None:
-        steering.observe(_wm_image(obs, cam), action)
+        steering.observe(_wm_images(obs, cams), action)
 
     def plan(history: dict[str, np.ndarray], gen: torch.Generator):
         steering.generator = gen
         return steering.plan(history)  # the Decision: its plan is executed, its scores captioned on videos
 
-    return plan, observe, steering.reset, [cam]
+    return plan, observe, steering.reset, cams
 
 
 class SteeringBatchPlanner(BatchPlanner):
@@ -147,14 +148,14 @@ class SteeringBatchPlanner(BatchPlanner):
     def __init__(self, steering: Steering):
         super().__init__(steering.policy)
         self.steering = steering
-        self.observer_cameras = [steering.wm.camera]
+        self.observer_cameras = list(steering.wm.cameras)
         self.tracks: dict[int, Any] = {}
 
     def start(self, slot: int) -> None:
         self.tracks[slot] = self.steering.new_track()
 
     def observe(self, slot: int, obs: dict[str, np.ndarray], action: np.ndarray | None) -> None:
-        self.steering.observe(_wm_image(obs, self.steering.wm.camera), action, self.tracks[slot])
+        self.steering.observe(_wm_images(obs, self.observer_cameras), action, self.tracks[slot])
 
     def plan(self, slots, histories, generators):
         return self.steering.plan_many(histories, generators, [self.tracks[s] for s in slots])
@@ -191,7 +192,7 @@ def _run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int 
     ec = cfg.eval
     device = resolve_device(cfg.device)
     policy = load_checkpoint(require_done(cfg, "policy"), "policy", device).model
-    cams = list(dict.fromkeys([*policy.cameras, *([cfg.data.camera] if method != "bc" else [])]))
+    cams = list(dict.fromkeys([*policy.cameras, *([cfg.data.camera, *cfg.data.extra_cameras] if method != "bc" else [])]))
     if ec.split is None or ec.max_steps is None:
         raise LpsError("run_job needs a config from resolve_eval (a concrete eval.split and eval.max_steps)")
     base = split_base_seed(ec.split, seed)

@@ -18,6 +18,7 @@ One decision (:meth:`Steering.plan`):
 from __future__ import annotations
 
 import collections
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,12 +106,14 @@ class Steering:
         self.track = self.new_track()
 
     @torch.no_grad()
-    def observe(self, image: np.ndarray, action: np.ndarray | None, track: Track | None = None) -> None:
-        """See one frame: ``image`` (H, W, 3) uint8 seen after executing ``action`` (None at
-        the first frame of an episode), in ``track`` (default: this planner's own episode)."""
+    def observe(self, images: Mapping[str, np.ndarray], action: np.ndarray | None, track: Track | None = None) -> None:
+        """See one frame: ``images`` ``{camera: (H, W, 3) uint8}`` (every camera of the world
+        model's ``cameras``) seen after executing ``action`` (None at the first frame of an
+        episode), in ``track`` (default: this planner's own episode)."""
         track = track or self.track
         dev = self.wm.device
-        img = torch.as_tensor(np.ascontiguousarray(image), device=dev)[None]
+        imgs = {c: torch.as_tensor(np.ascontiguousarray(x), device=dev)[None]
+                for c, x in zip(self.wm.cameras, self.wm.camera_images(images))}
         if track.state is None and not track.frames:
             prev = None
         else:
@@ -118,23 +121,24 @@ class Steering:
                 raise ValueError("observe() needs the executed action after the first frame")
             prev = self.normalizer.normalize(torch.as_tensor(action, dtype=torch.float32, device=dev)[None]).clamp(-1, 1)
         if self.context is None:
-            track.state = self._filter(track.state, [(img, prev)])
+            track.state = self._filter(track.state, [(imgs, prev)])
         else:  # filtered when a plan is needed, from the last `context` frames
-            track.frames.append((img, prev))
+            track.frames.append((imgs, prev))
             track.state = None
 
     def _filter(self, state, frames) -> dict:
-        """Filter frames ``[(image (n, H, W, 3), action before it (n, A) or None)]`` of ``n``
-        episodes from ``state`` (None: the initial state, the first frame's action counting as
-        zero)."""
+        """Filter frames ``[({camera: image (n, H, W, 3)}, action before it (n, A) or None)]`` of
+        ``n`` episodes from ``state`` (None: the initial state, the first frame's action counting
+        as zero)."""
         dev = self.wm.device
-        for img, prev in frames:
+        for imgs, prev in frames:
+            n = next(iter(imgs.values())).shape[0]
             first = state is None
             if first:
-                state = self.wm.initial(img.shape[0])
+                state = self.wm.initial(n)
             if first or prev is None:
-                prev = torch.zeros(img.shape[0], self.wm.action_dim, device=dev)
-            state = self.wm.obs_step(state, prev, img, torch.full((img.shape[0],), first, device=dev), sample=False)
+                prev = torch.zeros(n, self.wm.action_dim, device=dev)
+            state = self.wm.obs_step(state, prev, imgs, torch.full((n,), first, device=dev), sample=False)
         return state
 
     def _start_states(self, tracks: list[Track]) -> dict:
@@ -144,7 +148,7 @@ class Steering:
         for n in sorted({len(t.frames) for t in todo}):
             group = [t for t in todo if len(t.frames) == n]
             zero = torch.zeros(1, self.wm.action_dim, device=self.wm.device)
-            frames = [(torch.cat([t.frames[k][0] for t in group]),
+            frames = [({c: torch.cat([t.frames[k][0][c] for t in group]) for c in self.wm.cameras},
                        torch.cat([zero if t.frames[k][1] is None else t.frames[k][1] for t in group]))
                       for k in range(n)]
             state = self._filter(None, frames)

@@ -1,8 +1,10 @@
 # Which camera the world model sees, decided on dev episodes (the protocol's rule for every
 # design choice): LPS-sim* with a world model of the wrist camera (robot0_eye_in_hand, what
-# lift_sim_cpu.yaml uses) against one of the agentview camera, both 64 px, both steering the
-# same 30-demo policy of lift_sim_cpu.yaml (training seed 0, its checkpoint chosen on dev), on
-# 50 dev episodes at the Lift horizon. The wrist camera was first chosen on the retired
+# lift_sim_cpu.yaml uses), one of the agentview camera, and one pretrained on agentview (its
+# flow) that sees the wrist camera beside it from finetuning on (data.extra_cameras: what
+# pretraining on third-person video of other robots or people allows), all 64 px, all steering
+# the same 30-demo policy of lift_sim_cpu.yaml (training seed 0, its checkpoint chosen on dev),
+# on 50 dev episodes at the Lift horizon. The wrist camera was first chosen on the retired
 # evaluation seeds; this grid is the dev-episode evidence.
 #
 #   lps experiment manifests/lift_sim_cpu_camera.yaml
@@ -10,7 +12,8 @@
 # Reuses the 30-demo runs of `lps experiment manifests/lift_sim_cpu.yaml` (the policy, the
 # wrist-camera pretraining, finetuning and value of training seed 0); its evaluations go to
 # runs/lift_sim_cpu_camera*/eval/ (dev), never to the grid's test evaluations. The agentview
-# world model needs its own pretraining (and the store's agentview flow, which store_recipe adds).
+# world model needs its own pretraining (and the store's agentview flow, which store_recipe adds);
+# the agentview + wrist row finetunes that pretraining.
 name: lift_sim_cpu_camera
 store: data/lift_sim.zarr
 preset: small
@@ -100,3 +103,9 @@ grid:
           "stage_dirs.pretrain=runs/lift_sim_cpu_camera_agentview/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_30/policy"]
     methods: [lps]
     names: {lps: "LPS-sim*, agentview camera"}
+  - label: "30 demos"
+    set: ["name=lift_sim_cpu_camera_both", "data.target_episodes=30", "data.camera=agentview",
+          "data.extra_cameras=[robot0_eye_in_hand]", "stage_dirs.pretrain=runs/lift_sim_cpu_camera_agentview/pretrain",
+          "stage_dirs.policy=runs/lift_sim_cpu_30/policy"]
+    methods: [lps]
+    names: {lps: "LPS-sim*, agentview + wrist cameras"}

@@ -43,11 +43,11 @@ def imagine_branches(wm, policy, normalizer, batch, horizon: int, generator=None
     Returns (feat (B, H+1, F), feat_policy (B, H+1, F), rewards (B, H))."""
     t = CONTEXT - 1
     dev = wm.device
-    img = batch[f"image_{wm.camera}"].to(dev)
+    images = {c: batch[f"image_{c}"][:, : t + 1].to(dev) for c in wm.cameras}
     act = normalizer.normalize(batch["action"].to(dev).float())
     first = batch["is_first"].to(dev).clone()
     first[:, 0] = True
-    post = wm.observe(img[:, : t + 1], act[:, : t + 1], first[:, : t + 1], sample=False)
+    post = wm.observe(images, act[:, : t + 1], first[:, : t + 1], sample=False)
     start = {k: v[:, -1] for k, v in post.items()}
     expert_actions = act[:, t : t + horizon]
     plan = policy.sample({k: v.to(dev) for k, v in policy_obs(batch, policy, t).items()}, num_samples=1, generator=generator,
@@ -90,7 +90,7 @@ def run_value(cfg) -> Path:
     wm.requires_grad_(False)
     policy.requires_grad_(False)
 
-    keys = sorted({f"image_{wm.camera}", *[f"image_{c}" for c in policy.cameras], "action", "reward", "is_first"}
+    keys = sorted({*[f"image_{c}" for c in (*wm.cameras, *policy.cameras)], "action", "reward", "is_first"}
                   | ({"proprio"} if policy.uses_proprio else set()))
     window = CONTEXT + vc.horizon - 1
     entry = target_entry(cfg, "train")

@@ -4,7 +4,8 @@ optical-flow encoder that plays the action during pretraining.
 This is the API the other stages (value training, steering, evaluation) call::
 
     wm = load_checkpoint("runs/lift_sim/finetune", "world_model", device).model   # lpstrain.training
-    post = wm.observe(images, actions, is_first)       # (B, T, ...) posterior states
+    post = wm.observe(images, actions, is_first)       # images {camera: (B, T, H, W, 3)}: wm.cameras
+                                                       # -> (B, T, ...) posterior states
     start = {k: v[:, -1] for k, v in post.items()}     # the state after the last frame
     plans = wm.imagine(start, action_plans)            # (B, H, ...) states after each action
     feat = wm.feature(plans)                           # (B, H, F)
@@ -12,7 +13,12 @@ This is the API the other stages (value training, steering, evaluation) call::
 
 Conventions
 -----------
-* Images: uint8 ``(..., H, W, 3)`` of any size (resized to ``image_size`` inside).
+* Images: a dict ``{camera: uint8 (..., H, W, 3)}`` holding every camera of ``wm.cameras``, of
+  any size (resized to ``image_size`` inside). ``wm.camera`` (the first) is the one the model
+  was pretrained on, whose flow is the pretraining action; each further camera (finetuning
+  only, ``data.extra_cameras``) has its own encoder, whose embedding is added to the first's
+  through a gate that starts at 0 (so finetuning starts from the pretrained model), and its own
+  decoder.
 * Actions: normalized, ``(..., action_dim)``. ``actions[:, t]`` is the store's action at frame
   ``t`` (taken at ``t``, leading to ``t + 1``). ``observe`` shifts them itself: the posterior
   at ``t`` is computed from the action of ``t - 1``.
@@ -23,6 +29,7 @@ Conventions
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import torch
@@ -35,9 +42,10 @@ from lpstrain.typed_config import from_dict
 from lpstrain.world_model.config import WorldModelConfig
 from lpstrain.world_model.rssm import RSSM, State
 
-# module names in model.safetensors; finetuning loads all but the flow encoder
+# module names in model.safetensors; finetuning loads the core modules of a pretrained model
 CORE_MODULES = ("encoder", "rssm", "decoder", "reward_head", "cont_head")
 FLOW_MODULE = "flow_encoder"
+EXTRA_MODULE = "extra_cameras"
 
 
 def to_float_images(images: Tensor, size: int) -> Tensor:
@@ -88,26 +96,42 @@ class FlowEncoder(nn.Module):
         return torch.tanh(self.out(self.conv(symlog(x))))
 
 
+class ExtraCameras(nn.Module):
+    """The encoders and decoders of the cameras after a world model's first, and the gates
+    (one per camera, starting at 0) that scale their embeddings into the first camera's."""
+
+    def __init__(self, n: int, cfg: WorldModelConfig, feature_dim: int):
+        super().__init__()
+        self.encoders = nn.ModuleList(ConvEncoder(3, cfg.cnn_depth, cfg.image_size) for _ in range(n))
+        self.decoders = nn.ModuleList(ConvDecoder(feature_dim, 3, cfg.cnn_depth, cfg.image_size) for _ in range(n))
+        self.gates = nn.Parameter(torch.zeros(n))
+
+
 class WorldModel(nn.Module):
-    """DreamerV3 world model on one camera (see the module docstring for the conventions).
+    """DreamerV3 world model on one camera or several (see the module docstring for the conventions).
 
     Args:
         cfg: sizes.
         action_dim: ``|A|``, the target robot's action dimension.
-        camera: the camera it sees (recorded for the stages that feed it).
+        cameras: the cameras it sees, the first the pretrained one (recorded for the stages
+            that feed it).
         use_flow: build the flow encoder (pretraining with ``action_source=flow``).
     """
 
-    def __init__(self, cfg: WorldModelConfig, action_dim: int, camera: str = "agentview", use_flow: bool = False):
+    def __init__(self, cfg: WorldModelConfig, action_dim: int, cameras: Sequence[str] = ("agentview",),
+                 use_flow: bool = False):
         super().__init__()
         size = cfg.image_size
         if size < 8 or size & (size - 1):
             raise LpsError(f"world_model.image_size must be a power of two >= 8 (the conv stacks halve it to 4), got {size}")
         if action_dim < 1:
             raise LpsError(f"the world model needs at least one action dimension, got {action_dim}")
+        if isinstance(cameras, str) or not cameras or len(set(cameras)) != len(cameras):
+            raise LpsError(f"a world model needs a list of distinct cameras, got {cameras!r}")
         self.cfg = cfg
         self.action_dim = action_dim
-        self.camera = camera
+        self.cameras = tuple(cameras)
+        self.camera = self.cameras[0]
         self.image_size = cfg.image_size
         self.encoder = ConvEncoder(3, cfg.cnn_depth, cfg.image_size)
         self.rssm = RSSM(cfg.deter, cfg.hidden, cfg.stoch, cfg.classes, action_dim, self.encoder.out_dim, cfg.unimix)
@@ -117,12 +141,16 @@ class WorldModel(nn.Module):
         self.cont_head = MLP(self.feature_dim, cfg.mlp_units, cfg.mlp_layers, 1)
         self.twohot = TwoHot(cfg.reward_bins)
         self.flow_encoder = FlowEncoder(action_dim, cfg.flow_depth, cfg.image_size) if use_flow else None
+        n_extra = len(self.cameras) - 1
+        self.extra_cameras = ExtraCameras(n_extra, cfg, self.feature_dim) if n_extra else None
 
     # ------------------------------------------------------------------ module groups
     def named_modules_for_checkpoint(self) -> dict[str, nn.Module]:
         mods = {name: getattr(self, name) for name in CORE_MODULES}
         if self.flow_encoder is not None:
             mods[FLOW_MODULE] = self.flow_encoder
+        if self.extra_cameras is not None:
+            mods[EXTRA_MODULE] = self.extra_cameras
         return mods
 
     @property
@@ -130,11 +158,30 @@ class WorldModel(nn.Module):
         return self.rssm.init_deter.device
 
     # ------------------------------------------------------------------ the public API
-    def embed(self, images: Tensor) -> Tensor:
-        """uint8 (..., H, W, 3) -> image embeddings (..., E)."""
-        lead = images.shape[:-3]
-        x = to_float_images(images.reshape(-1, *images.shape[-3:]), self.image_size) - 0.5
-        return self.encoder(x).reshape(*lead, -1)
+    def camera_images(self, images: Mapping[str, Tensor]) -> list[Tensor]:
+        """``images[c]`` for each camera ``c`` of the model, in its order (an error naming the
+        missing ones)."""
+        missing = [c for c in self.cameras if c not in images]
+        if missing:
+            raise LpsError(f"the world model sees cameras {list(self.cameras)}; no images of {missing} were given "
+                           f"(given: {sorted(images)})")
+        return [images[c] for c in self.cameras]
+
+    def _fuse(self, frames: list[Tensor]) -> Tensor:
+        """Float frames (N, 3, S, S) in [0, 1], one per camera -> embeddings (N, E)."""
+        embed = self.encoder(frames[0] - 0.5)
+        if self.extra_cameras is not None:
+            ex = self.extra_cameras
+            for k, (enc, x) in enumerate(zip(ex.encoders, frames[1:])):
+                embed = embed + ex.gates[k] * enc(x - 0.5)
+        return embed
+
+    def embed(self, images: Mapping[str, Tensor]) -> Tensor:
+        """{camera: uint8 (..., H, W, 3)} -> image embeddings (..., E)."""
+        frames = self.camera_images(images)
+        lead = frames[0].shape[:-3]
+        flat = [to_float_images(f.reshape(-1, *f.shape[-3:]), self.image_size) for f in frames]
+        return self._fuse(flat).reshape(*lead, -1)
 
     def initial(self, batch_size: int) -> State:
         """The state before any frame, (B, ...)."""
@@ -148,7 +195,7 @@ class WorldModel(nn.Module):
     def observe(self, images: Tensor, actions: Tensor, is_first: Tensor, start: State | None = None, sample: bool = True) -> State:
         """Posterior states of a sequence.
 
-        images uint8 (B, T, H, W, 3); actions (B, T, A) normalized, ``actions[:, t]`` taken at t;
+        images {camera: uint8 (B, T, H, W, 3)}; actions (B, T, A) normalized, ``actions[:, t]`` taken at t;
         is_first (B, T) bool. Returns states (B, T, ...). Without ``start`` frame 0 starts from
         the initial state (mark it ``is_first``). With ``start`` (the state before frame 0),
         the action leading into frame 0 is taken as zero: to continue a filtered sequence with
@@ -160,7 +207,7 @@ class WorldModel(nn.Module):
         """Filter one frame during closed-loop control.
 
         prev_state (B, ...), prev_action (B, A) (the action executed since the previous frame),
-        image uint8 (B, H, W, 3), is_first (B,) bool. Returns the posterior state (B, ...)."""
+        image {camera: uint8 (B, H, W, 3)}, is_first (B,) bool. Returns the posterior state (B, ...)."""
         return self.rssm.obs_step(prev_state, prev_action, self.embed(image), is_first.bool(), sample)
 
     def imagine(self, start: State, actions: Tensor, sample: bool = True) -> State:
@@ -175,10 +222,17 @@ class WorldModel(nn.Module):
         """State (..., ) -> feature (..., F): deter concatenated with the flattened stoch."""
         return torch.cat([state["deter"], state["stoch"].flatten(-2).to(state["deter"].dtype)], -1)
 
-    def decode(self, feature: Tensor) -> Tensor:
-        """Feature (..., F) -> predicted images (..., S, S, 3) float, about [0, 1]."""
+    def _decoder(self, camera: str) -> nn.Module:
+        if camera not in self.cameras:
+            raise LpsError(f"the world model sees cameras {list(self.cameras)}, not {camera!r}")
+        k = self.cameras.index(camera)
+        return self.decoder if k == 0 else self.extra_cameras.decoders[k - 1]
+
+    def decode(self, feature: Tensor, camera: str | None = None) -> Tensor:
+        """Feature (..., F) -> predicted images (..., S, S, 3) float, about [0, 1], of ``camera``
+        (default: the first)."""
         lead = feature.shape[:-1]
-        x = self.decoder(feature.reshape(-1, feature.shape[-1])) + 0.5
+        x = self._decoder(camera or self.camera)(feature.reshape(-1, feature.shape[-1])) + 0.5
         return x.permute(0, 2, 3, 1).reshape(*lead, self.image_size, self.image_size, 3)
 
     def reward(self, feature: Tensor) -> Tensor:
@@ -201,27 +255,28 @@ class WorldModel(nn.Module):
         """The training loss (forward is the loss so that DistributedDataParallel can wrap it).
 
         Expects batch to hold:
-            "image": uint8 (B, T, H, W, 3)
+            "image_<camera>": uint8 (B, T, H, W, 3) for each camera of the model
             "action": (B, T, A) normalized, or "flow": (B, T, H', W', 2) pixels (flow encoder)
             "reward": (B, T), "is_first": (B, T) bool, "is_terminal": (B, T) bool
         Returns (total loss, {name: detached scalar}). Each window starts from the initial state
         (frame 0 is treated as first)."""
-        assert {"image", "reward", "is_first", "is_terminal"} <= set(batch), sorted(batch)
-        images = batch["image"]
-        B, T = images.shape[:2]
+        assert {"reward", "is_first", "is_terminal"} <= set(batch), sorted(batch)
+        images = self.camera_images({k[len("image_"):]: v for k, v in batch.items() if k.startswith("image_")})
+        B, T = images[0].shape[:2]
         actions = self.flow_action(batch["flow"]) if "flow" in batch else batch["action"]
         assert actions.shape == (B, T, self.action_dim), (actions.shape, (B, T, self.action_dim))
         is_first = batch["is_first"].bool().clone()
         is_first[:, 0] = True
-        # the frames in [0, 1] once: the decoder's target, and (centred) the encoder's input
-        target = to_float_images(images.reshape(B * T, *images.shape[2:]), self.image_size)
-        embed = self.encoder(target - 0.5).reshape(B, T, -1)
+        # the frames in [0, 1] once: the decoders' targets, and (centred) the encoders' inputs
+        targets = [to_float_images(x.reshape(B * T, *x.shape[2:]), self.image_size) for x in images]
+        embed = self._fuse(targets).reshape(B, T, -1)
         post, prior = self.rssm.observe(embed, self.shift_actions(actions), is_first)
         feat = self.feature(post)  # (B, T, F)
         flat = feat.reshape(B * T, -1)
 
-        recon = self.decoder(flat) + 0.5
-        image_loss = (recon.float() - target).square().sum((1, 2, 3)).mean()
+        image_losses = {c: ((self._decoder(c)(flat) + 0.5).float() - target).square().sum((1, 2, 3)).mean()
+                        for c, target in zip(self.cameras, targets)}
+        image_loss = sum(image_losses.values())
         reward_loss = self.twohot.loss(self.reward_head(flat), batch["reward"].reshape(-1).float()).mean()
         cont_target = 1.0 - batch["is_terminal"].reshape(-1).float()
         cont_loss = F.binary_cross_entropy_with_logits(self.cont_head(flat).squeeze(-1).float(), cont_target)
@@ -237,6 +292,8 @@ class WorldModel(nn.Module):
             "cont": cont_loss.detach(), "dyn": dyn_loss.detach(), "rep": rep_loss.detach(),
             "kl": dyn.mean().detach(),
         }
+        if self.extra_cameras is not None:  # each camera's share of the image loss
+            metrics.update({f"image_{c}": v.detach() for c, v in image_losses.items()})
         return loss, metrics
 
 
@@ -247,10 +304,11 @@ def config_from_meta(meta: dict[str, Any], where: str) -> WorldModelConfig:
 
 
 def world_model_from_meta(meta: dict[str, Any], where: str) -> WorldModel:
-    """An untrained world model with the architecture, action size, camera and flow encoder a
+    """An untrained world model with the architecture, action size, cameras and flow encoder a
     checkpoint's ``meta.json`` (the file ``where``) describes; :func:`lpstrain.training.load_checkpoint`
-    loads its weights."""
-    return WorldModel(config_from_meta(meta, where), int(meta["action_dim"]), meta["camera"],
+    loads its weights. (A checkpoint written before world models had several cameras records
+    its one ``camera``.)"""
+    return WorldModel(config_from_meta(meta, where), int(meta["action_dim"]), meta.get("cameras") or [meta["camera"]],
                       use_flow=bool(meta.get("flow_encoder")))
 
 
@@ -262,6 +320,7 @@ def world_model_meta(wm: WorldModel, stage: str, **extra: Any) -> dict[str, Any]
         "world_model": dataclasses.asdict(wm.cfg),
         "action_dim": wm.action_dim,
         "camera": wm.camera,
+        "cameras": list(wm.cameras),
         "image_size": wm.image_size,
         "flow_encoder": wm.flow_encoder is not None,
         **extra,

@@ -36,15 +36,17 @@ from lpstrain.world_model.model import WorldModel, to_float_images
 
 
 @torch.no_grad()
-def open_loop(wm: WorldModel, images: torch.Tensor, actions: torch.Tensor, context: int) -> dict[str, torch.Tensor]:
-    """images uint8 (B, C+H, h, w, 3), actions (B, C+H, A) normalized -> per-sample results:
-    ``pred`` (B, H, S, S, 3), ``real`` (B, H, S, S, 3), ``context`` (B, C, S, S, 3) (the real
-    frames filtered, at the model's size S, in [0, 1]), ``mse`` (B, H), ``cosine`` (B, H)."""
-    B, L = images.shape[:2]
+def open_loop(wm: WorldModel, images: dict[str, torch.Tensor], actions: torch.Tensor, context: int) -> dict[str, torch.Tensor]:
+    """images {camera: uint8 (B, C+H, h, w, 3)} (every camera of the model), actions (B, C+H, A)
+    normalized -> per-sample results of the model's first camera: ``pred`` (B, H, S, S, 3),
+    ``real`` (B, H, S, S, 3), ``context`` (B, C, S, S, 3) (the real frames filtered, at the
+    model's size S, in [0, 1]), ``mse`` (B, H), ``cosine`` (B, H) (of the features, which
+    every camera shapes)."""
+    B, L = images[wm.camera].shape[:2]
     horizon = L - context
     if horizon < 1:
         raise LpsError(f"open-loop prediction needs more than {context} frames, got {L}")
-    first = torch.zeros(B, L, dtype=torch.bool, device=images.device)
+    first = torch.zeros(B, L, dtype=torch.bool, device=actions.device)
     first[:, 0] = True
     post = wm.observe(images, actions, first, sample=False)  # the real frames' posteriors
     start = {k: v[:, context - 1] for k, v in post.items()}
@@ -53,6 +55,7 @@ def open_loop(wm: WorldModel, images: torch.Tensor, actions: torch.Tensor, conte
     feat_i = wm.feature(imagined)
     feat_p = wm.feature({k: v[:, context:] for k, v in post.items()})
     pred = wm.decode(feat_i).clamp(0, 1).float()
+    images = images[wm.camera]
     real = to_float_images(images[:, context:].reshape(-1, *images.shape[2:]), wm.image_size)
     real = real.permute(0, 2, 3, 1).reshape(B, horizon, wm.image_size, wm.image_size, 3)
     ctx = to_float_images(images[:, :context].reshape(-1, *images.shape[2:]), wm.image_size)
@@ -67,11 +70,11 @@ def open_loop(wm: WorldModel, images: torch.Tensor, actions: torch.Tensor, conte
 
 
 def _episode_inputs(wm: WorldModel, normalizer: Normalizer | None, checkpoint, ds, episode: int, offset: int, length: int,
-                    device) -> tuple[torch.Tensor, torch.Tensor]:
+                    device) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
     start, _ = ds.episode_bounds(episode)
     start += offset
     cam = wm.camera
-    images = torch.from_numpy(ds.read(image_key(cam), start, start + length))[None].to(device)
+    images = {c: torch.from_numpy(ds.read(image_key(c), start, start + length))[None].to(device) for c in wm.cameras}
     if normalizer is not None:
         a = torch.from_numpy(ds.read("action", start, start + length)).float()[None].to(device)
         return images, normalizer.normalize(a).clamp(-1, 1)

@@ -12,7 +12,8 @@ the forward pass runs under bfloat16 autocast on CUDA and on CPUs with native bf
 
 Checkpoints (``runs/<exp>/<stage>/checkpoints/<step>/``) hold the modules ``encoder``, ``rssm``,
 ``decoder``, ``reward_head``, ``cont_head`` (+ ``flow_encoder`` after pretraining with flow);
-``meta.json`` holds the sizes, action dim and camera; ``stats.json`` the action normalizer.
+(+ ``extra_cameras`` when finetuning sees ``data.extra_cameras``); ``meta.json`` holds the sizes,
+action dim and cameras; ``stats.json`` the action normalizer.
 """
 
 from __future__ import annotations
@@ -78,9 +79,9 @@ def _frames(batch: dict[str, Any], key: str, device: torch.device) -> torch.Tens
     return batch[key].to(device, non_blocking=True)
 
 
-def _common(batch: dict[str, Any], cam: str, device: torch.device) -> Batch:
+def _common(batch: dict[str, Any], cameras: list[str], device: torch.device) -> Batch:
     return {
-        "image": _frames(batch, image_key(cam), device),
+        **{image_key(c): _frames(batch, image_key(c), device) for c in cameras},
         "reward": batch["reward"].to(device).float(),
         "is_first": batch["is_first"].to(device).bool(),
         "is_terminal": batch["is_terminal"].to(device).bool(),
@@ -115,7 +116,7 @@ def pretrain_data(cfg) -> StageData:
 
     if source == "flow":
         def prepare(batch, device):
-            out = _common(batch, cam, device)
+            out = _common(batch, [cam], device)
             out["flow"] = _frames(batch, flow_key(cam), device).float()
             return out
         stats: dict[str, Any] = {"action_normalizer": None}
@@ -124,7 +125,7 @@ def pretrain_data(cfg) -> StageData:
         scales = torch.from_numpy(np.stack([n.scale for n in norms]))
 
         def prepare(batch, device):
-            out = _common(batch, cam, device)
+            out = _common(batch, [cam], device)
             src = batch["source"].long()
             a = (batch["action"].float() - centers[src][:, None]) / scales[src][:, None]
             out["action"] = a.clamp(-1, 1).to(device)
@@ -135,21 +136,32 @@ def pretrain_data(cfg) -> StageData:
     return StageData(window, prepare, action_dim, stats, meta)
 
 
+def wm_cameras(cfg) -> list[str]:
+    """The cameras of the finetuned world model: ``data.camera``, then ``data.extra_cameras``."""
+    cams = [cfg.data.camera, *cfg.data.extra_cameras]
+    if len(set(cams)) != len(cams):
+        raise LpsError(f"data.extra_cameras {cfg.data.extra_cameras} repeats a camera of the world model "
+                       f"(data.camera is {cfg.data.camera!r})")
+    return cams
+
+
 def finetune_data(cfg) -> StageData:
-    """The target dataset's training episodes with normalized robot actions."""
+    """The target dataset's training episodes (every camera of :func:`wm_cameras`) with
+    normalized robot actions."""
     ds, train, held = target_split(cfg)
     if ds.spec.action_space is None:
         raise LpsError(f"dataset {ds.name!r} has no actions: finetuning needs the robot's actions")
-    cam = cfg.data.camera
-    if cam not in ds.spec.cameras:
-        raise LpsError(f"dataset {ds.name!r} has no camera {cam!r} (cameras: {', '.join(ds.spec.cameras)}); set data.camera")
+    cams = wm_cameras(cfg)
+    for cam, key in zip(cams, ["data.camera"] + [f"data.extra_cameras[{i}]" for i in range(len(cams) - 1)]):
+        if cam not in ds.spec.cameras:
+            raise LpsError(f"dataset {ds.name!r} has no camera {cam!r} (cameras: {', '.join(ds.spec.cameras)}); set {key}")
     norm = Normalizer(get_stats(ds, "action"), cfg.finetune.action_norm)
-    keys = [image_key(cam), "action", "reward", "is_first", "is_terminal"]
+    keys = [*(image_key(c) for c in cams), "action", "reward", "is_first", "is_terminal"]
     window = WindowDataset([target_entry(cfg, "train")], keys, cfg.finetune.seq_len)
     center, scale = torch.from_numpy(norm.center), torch.from_numpy(norm.scale)
 
     def prepare(batch, device):
-        out = _common(batch, cam, device)
+        out = _common(batch, cams, device)
         out["action"] = ((batch["action"].float() - center) / scale).clamp(-1, 1).to(device)
         return out
 
@@ -162,13 +174,14 @@ def run_pretrain(cfg) -> Path:
     """``lps train stage=pretrain``: the world model + flow encoder on the pretraining mixture."""
     data = pretrain_data(cfg)
     seed_everything(cfg.seed)  # the initial weights depend on the seed only
-    model = WorldModel(cfg.world_model, data.action_dim, cfg.data.camera, use_flow=cfg.pretrain.action_source == "flow")
+    model = WorldModel(cfg.world_model, data.action_dim, [cfg.data.camera], use_flow=cfg.pretrain.action_source == "flow")
     return train_loop(cfg, "pretrain", cfg.pretrain, model, data, init=None)
 
 
 def run_finetune(cfg) -> Path:
     """``lps train stage=finetune``: load the pretrained world model (or start from scratch),
-    drop the flow encoder, train on the target robot's normalized actions and rewards."""
+    drop the flow encoder, add the encoders and decoders of ``data.extra_cameras`` (new, their
+    gates at 0), train on the target robot's normalized actions and rewards."""
     data = finetune_data(cfg)
     wm_cfg = cfg.world_model
     init = None
@@ -191,7 +204,7 @@ def run_finetune(cfg) -> Path:
         init = ckpt
         data.meta["pretrained"] = str(ckpt)
     seed_everything(cfg.seed)
-    model = WorldModel(wm_cfg, data.action_dim, cfg.data.camera, use_flow=False)
+    model = WorldModel(wm_cfg, data.action_dim, wm_cameras(cfg), use_flow=False)
     return train_loop(cfg, "finetune", cfg.finetune, model, data, init=init)
 
 
@@ -213,7 +226,8 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
     opt = _adam(model, tc, device)
     start_step, _ = run.restore(modules, {"world_model": opt})
     if start_step == 0 and init is not None:
-        # every pretrained module but the flow encoder; the action input is now the robot's
+        # every pretrained module but the flow encoder (the action input is now the robot's);
+        # further cameras' encoders and decoders start new
         load_weights(init / "model.safetensors", {k: modules[k] for k in CORE_MODULES})
     meta = world_model_meta(model, stage, **data.meta)
     net = data_parallel(model, device, dist)

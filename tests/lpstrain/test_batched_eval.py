@@ -37,7 +37,7 @@ def tiny_policy(proprio_dim: int) -> DiffusionPolicy:
 
 def tiny_steering(policy: DiffusionPolicy, context: int | None) -> Steering:
     torch.manual_seed(1)
-    wm = WorldModel(WorldModelConfig(**PRESETS["tiny"]["world_model"]), action_dim=7, camera="agentview").eval()
+    wm = WorldModel(WorldModelConfig(**PRESETS["tiny"]["world_model"]), action_dim=7, cameras=["agentview"]).eval()
     w = torch.randn(wm.feature_dim)
     norm = Normalizer({"min": [-1.0] * 7, "max": [1.0] * 7}, "minmax")
     return Steering(wm, norm, policy, lambda feat: feat @ w, num_plans=4, horizon=5, context=context)
@@ -173,14 +173,14 @@ def test_steering_plan_many_is_plan_per_episode(env):
     for n in (1, 4):
         st = tiny_steering(policy, context=3)
         for k in range(n):
-            st.observe(imgs[k], acts[k] if k else None)
+            st.observe({"agentview": imgs[k]}, acts[k] if k else None)
         st.generator = torch.Generator().manual_seed(n)
         single.append(st.plan(hist))
     st = tiny_steering(policy, context=3)
     tracks = [st.new_track(), st.new_track()]
     for t, n in zip(tracks, (1, 4)):
         for k in range(n):
-            st.observe(imgs[k], acts[k] if k else None, t)
+            st.observe({"agentview": imgs[k]}, acts[k] if k else None, t)
     many = st.plan_many([hist, hist], [torch.Generator().manual_seed(1), torch.Generator().manual_seed(4)], tracks)
     for a, b in zip(single, many):
         assert a.best == b.best

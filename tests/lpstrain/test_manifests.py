@@ -50,3 +50,26 @@ def test_grids_agree_with_the_runs_they_reuse(name, base, demos):
     assert set(cfg.train_seeds) <= set(variant.train_seeds)
     if "eval" in cfg.stage_dirs:
         assert cfg.stage_dirs["eval"] == str(variant.run_dir("eval")) and cfg.eval == variant.eval
+
+
+def test_the_levers_grid_reuses_the_table_runs_and_never_its_test_evaluations():
+    """lift_sim_cpu_levers.yaml decides on dev episodes: its 30-demo rows steer the policy and
+    world model of lift_sim_cpu.yaml's 30-demo row (same settings, its training seed 2), every
+    row shares that grid's pretraining, and no evaluation of it lands in the table's."""
+    root = MANIFESTS[0].parent
+    table = load_config(root / "lift_sim_cpu.yaml")
+    row30 = next(load_config(root / "lift_sim_cpu.yaml", v.set) for v in table.grid
+                 if "data.target_episodes=30" in v.set and "finetune.from_pretrained=false" not in v.set)
+    levers = load_config(root / "lift_sim_cpu_levers.yaml")
+    assert set(levers.train_seeds) <= set(table.train_seeds)
+    table_evals = {str(load_config(root / "lift_sim_cpu.yaml", v.set).run_dir("eval")) for v in table.grid}
+    for v in levers.grid:
+        cfg = load_config(root / "lift_sim_cpu_levers.yaml", v.set)
+        assert cfg.eval.split == "dev" and str(cfg.run_dir("eval")) not in table_evals
+        assert cfg.run_dir("pretrain") == row30.run_dir("pretrain")
+        assert (cfg.store, cfg.data.camera, cfg.data.policy_cameras, cfg.world_model, cfg.pretrain, cfg.finetune, cfg.policy) == (
+            row30.store, row30.data.camera, row30.data.policy_cameras, row30.world_model, row30.pretrain, row30.finetune,
+            row30.policy)
+        assert (cfg.value.steps, cfg.value.units, cfg.value.horizon) == (row30.value.steps, row30.value.units, row30.value.horizon)
+        if cfg.data.target_episodes == 30:
+            assert cfg.run_dir("policy") == row30.run_dir("policy") and cfg.run_dir("finetune") == row30.run_dir("finetune")

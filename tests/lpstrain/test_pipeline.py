@@ -183,3 +183,27 @@ def test_eval_command_reuses_the_finished_results(quickstart):
     assert res.exit_code == 0, res.output
     assert "| BC (Diffusion Policy) |" in res.output and "| LPS |" in res.output
     assert {p.name: p.stat().st_mtime_ns for p in (ev / "per_seed").iterdir()} == before  # nothing ran again
+
+
+def test_a_world_model_of_two_cameras_steers(tmp_path, quickstart):
+    """data.extra_cameras through every stage after pretraining: the quickstart's agentview
+    pretraining finetuned with the wrist camera beside it, its value trained on both cameras'
+    windows, and the steering evaluation rendering and filtering both."""
+    import lpstrain.evaluate as ev
+    from lpstrain.config import load_config
+    from lpstrain.stages import run_stage
+    from lpstrain.training import load_checkpoint
+
+    root, _, _ = quickstart
+    qs = root / "qs" / "runs" / "qs"
+    cfg = load_config(root / "tiny.yaml", [f"store={root / 'qs' / 'store.zarr'}", f"runs_dir={tmp_path / 'runs'}",
+                                            "name=two_cams", "data.extra_cameras=[robot0_eye_in_hand]",
+                                            f"stage_dirs.pretrain={qs / 'pretrain'}", f"stage_dirs.policy={qs / 'policy'}",
+                                            "eval.methods=[lps]", "eval.videos=0"])
+    for stage in ("finetune", "value"):
+        run_stage(stage, cfg)
+    wm = load_checkpoint(cfg.run_dir("finetune"), "world_model").model
+    assert wm.cameras == ("agentview", "robot0_eye_in_hand")
+    res = ev.evaluate(cfg, tmp_path / "eval")
+    r = res["methods"]["lps"]["per_seed"]["0"]
+    assert r["episodes"] == 1 and 1 <= r["lengths"][0] <= 12

@@ -30,7 +30,7 @@ class FixedPlans:
 def tiny_wm():
     cfg = WorldModelConfig(**PRESETS["tiny"]["world_model"])
     torch.manual_seed(0)
-    return WorldModel(cfg, action_dim=3, camera="agentview").eval()
+    return WorldModel(cfg, action_dim=3, cameras=["agentview"]).eval()
 
 
 def test_weights():
@@ -53,8 +53,8 @@ def test_planner_picks_the_best_plan_in_one_batched_imagination():
     imagine = wm.imagine
     wm.imagine = lambda start, actions, sample=True: calls.append(actions.shape) or imagine(start, actions, sample)
     img = np.random.default_rng(0).integers(0, 255, (32, 32, 3), dtype=np.uint8)
-    st.observe(img, None)
-    st.observe(img, np.zeros(3))
+    st.observe({"agentview": img}, None)
+    st.observe({"agentview": img}, np.zeros(3))
     d = st.plan({"image_agentview": np.stack([img, img])})
     assert calls == [(B, h, 3)]  # all B plans in one call
     assert policy.calls == [B]
@@ -84,7 +84,7 @@ def test_context_filtering_starts_from_the_last_frames_only():
     whole = Steering(wm, norm, policy, lambda f: f.sum(-1), num_plans=2, horizon=4)
     for i, f in enumerate(frames):
         for st in (ctx, whole):
-            st.observe(f, None if i == 0 else actions[i])
+            st.observe({"agentview": f}, None if i == 0 else actions[i])
     obs = {"image_agentview": frames[-2:]}
     ctx.plan(obs)
     whole.plan(obs)
@@ -93,7 +93,7 @@ def test_context_filtering_starts_from_the_last_frames_only():
     acts[:2] = torch.as_tensor(actions[-2:])
     first = torch.tensor([[True, False, False]])
     with torch.no_grad():
-        ref = wm.observe(torch.as_tensor(frames[-3:])[None], acts[None], first, sample=False)
+        ref = wm.observe({"agentview": torch.as_tensor(frames[-3:])[None]}, acts[None], first, sample=False)
     for k in ref:
         torch.testing.assert_close(ctx.state[k], ref[k][:, -1])
     assert not torch.allclose(ctx.state["deter"], whole.state["deter"])  # the whole episode differs

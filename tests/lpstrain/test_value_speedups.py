@@ -28,7 +28,7 @@ def _models():
     pn = Normalizer({"min": [-1.0] * P, "max": [1.0] * P}, "minmax")
     torch.manual_seed(0)
     policy = DiffusionPolicy(cfg.policy, CAMS, A, norm, P, pn)
-    wm = WorldModel(WorldModelConfig(**PRESETS["tiny"]["world_model"]), A, "agentview")
+    wm = WorldModel(WorldModelConfig(**PRESETS["tiny"]["world_model"]), A, ["agentview"])
     return wm.requires_grad_(False), policy.requires_grad_(False), norm
 
 
@@ -51,7 +51,7 @@ def _branches_one_by_one(wm, policy, normalizer, batch, generator):
     first = batch["is_first"].clone()
     first[:, 0] = True
     with torch.no_grad():
-        post = wm.observe(img[:, : t + 1], act[:, : t + 1], first[:, : t + 1], sample=False)
+        post = wm.observe({"agentview": img[:, : t + 1]}, act[:, : t + 1], first[:, : t + 1], sample=False)
         start = {k: v[:, -1] for k, v in post.items()}
         plan = policy.sample(policy_obs(batch, policy, t), num_samples=1, generator=generator)
         plan = normalizer.normalize(plan[:, :H].float()).clamp(-1, 1)

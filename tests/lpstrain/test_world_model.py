@@ -50,7 +50,7 @@ def fake_batch(B=2, T=8, H=24, A=7, flow=False):
     base = torch.randint(0, 255, (B, 1, H // 4, H // 4, 3), generator=g)
     img = base.repeat_interleave(4, 2).repeat_interleave(4, 3).expand(B, T, H, H, 3).to(torch.uint8)
     b = {
-        "image": img.contiguous(),
+        "image_agentview": img.contiguous(),
         "reward": (torch.rand(B, T, generator=g) < 0.2).float(),
         "is_first": torch.zeros(B, T, dtype=torch.bool),
         "is_terminal": torch.zeros(B, T, dtype=torch.bool),
@@ -71,7 +71,7 @@ def test_api_shapes_and_filtering_matches_observe():
     first[:, 0] = True
     first[1, 3] = True  # an episode boundary inside the sequence
     with torch.no_grad():
-        post = wm.observe(imgs, acts, first, sample=False)
+        post = wm.observe({"agentview": imgs}, acts, first, sample=False)
         S, K, D = wm.cfg.stoch, wm.cfg.classes, wm.cfg.deter
         assert post["deter"].shape == (B, T, D) and post["stoch"].shape == (B, T, S, K)
         feat = wm.feature(post)
@@ -82,7 +82,7 @@ def test_api_shapes_and_filtering_matches_observe():
         state = wm.initial(B)
         for t in range(T):
             prev = acts[:, t - 1] if t > 0 else torch.zeros(B, A)
-            state = wm.obs_step(state, prev, imgs[:, t], first[:, t], sample=False)
+            state = wm.obs_step(state, prev, {"agentview": imgs[:, t]}, first[:, t], sample=False)
             torch.testing.assert_close(state["deter"], post["deter"][:, t])
             torch.testing.assert_close(state["stoch"], post["stoch"][:, t])
         # batched imagination: the states after each action; plan i depends only on plan i
@@ -215,3 +215,71 @@ def test_twohot_and_symlog_round_trip():
     assert torch.allclose(t.sum(-1), torch.ones(6)) and ((t > 0).sum(-1) <= 2).all()
     # logits that put the two-hot weights on the bins decode back to the value
     torch.testing.assert_close(th.mean(t.clamp_min(1e-12).log()), x, rtol=1e-3, atol=1e-3)
+
+
+def test_an_extra_camera_starts_as_the_one_camera_model_and_learns():
+    """A second camera's encoder enters through a gate at 0: with the first camera's modules of a
+    one-camera model, the two-camera model's states are that model's until training moves the
+    gate, and its decoder's loss is part of the training loss."""
+    cfg = WorldModelConfig(**PRESETS["tiny"]["world_model"])
+    torch.manual_seed(0)
+    one = WorldModel(cfg, 7, ["agentview"])
+    two = WorldModel(cfg, 7, ["agentview", "robot0_eye_in_hand"])
+    mods = two.named_modules_for_checkpoint()
+    for name, m in one.named_modules_for_checkpoint().items():
+        mods[name].load_state_dict(m.state_dict())
+    assert "extra_cameras" in mods and torch.equal(two.extra_cameras.gates, torch.zeros(1))
+    b = fake_batch()
+    wrist = torch.flip(b["image_agentview"], dims=[-2])  # another view of the scene
+    first = torch.zeros(2, 8, dtype=torch.bool)
+    first[:, 0] = True
+    with torch.no_grad():
+        p1 = one.observe({"agentview": b["image_agentview"]}, b["action"], first, sample=False)
+        p2 = two.observe({"agentview": b["image_agentview"], "robot0_eye_in_hand": wrist}, b["action"], first, sample=False)
+    torch.testing.assert_close(p2["deter"], p1["deter"])
+    with pytest.raises(LpsError, match="robot0_eye_in_hand"):
+        two.observe({"agentview": b["image_agentview"]}, b["action"], first)
+
+    loss, metrics = two({**b, "image_robot0_eye_in_hand": wrist})
+    torch.testing.assert_close(metrics["image"], metrics["image_agentview"] + metrics["image_robot0_eye_in_hand"])
+    loss.backward()
+    assert two.extra_cameras.gates.grad.abs().item() > 0  # the gate learns to let the view in
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in two.extra_cameras.decoders.parameters())
+    frames = two.decode(two.feature(p2), "robot0_eye_in_hand")
+    assert frames.shape == (2, 8, 32, 32, 3)
+    with pytest.raises(LpsError, match="not 'sideview'"):
+        two.decode(two.feature(p2), "sideview")
+    with pytest.raises(LpsError, match="distinct cameras"):
+        WorldModel(cfg, 7, ["agentview", "agentview"])
+
+
+def test_finetuning_adds_the_extra_cameras_to_a_pretrained_model(store, tmp_path):
+    """data.extra_cameras: pretraining sees data.camera alone; finetuning loads it, adds the
+    wrist camera's encoder, gate and decoder, and records both cameras; a camera the target
+    dataset lacks, or one named twice, is an error naming the setting."""
+    from lpsdata.stats import compute_stats
+    from lpsdata.store import Store
+    from tests.factories import make_spec, make_store
+
+    target = make_store(tmp_path / "target.zarr", {
+        "panda2": (make_spec("panda2", cameras=("agentview", "robot0_eye_in_hand"), image_size=32), [24, 24, 24])})
+    with Store.open(target, "a") as s:
+        compute_stats(s["panda2"])
+    manifest = write_manifest(tmp_path, store, "xcam")
+    pre = run_pretrain(load_config(manifest))
+    common = ["data.target=panda2", f"data.target_store={target}", f"finetune.pretrained_run={pre}"]
+    ft = run_finetune(load_config(manifest, common + ["name=xcam_ft", "data.extra_cameras=[robot0_eye_in_hand]", "finetune.steps=3"]))
+    pre_w = load_file(str(pre / "checkpoints" / "last" / "model.safetensors"))
+    assert not any(k.startswith("extra_cameras.") for k in pre_w)
+    loaded = load_checkpoint(ft, "world_model")
+    assert loaded.model.cameras == ("agentview", "robot0_eye_in_hand")
+    assert loaded.meta["cameras"] == ["agentview", "robot0_eye_in_hand"] and loaded.meta["camera"] == "agentview"
+    assert float(loaded.model.extra_cameras.gates.detach().abs()) > 0  # trained in
+    rows = [json.loads(line) for line in (ft / "metrics.jsonl").read_text().splitlines()]
+    assert all("train/image_robot0_eye_in_hand" in r for r in rows)
+
+    with pytest.raises(LpsError, match=r"no camera 'sideview'.*data\.extra_cameras\[0\]"):
+        run_finetune(load_config(manifest, common + ["name=xcam_bad", "data.extra_cameras=[sideview]"]))
+    with pytest.raises(LpsError, match="repeats a camera"):
+        run_finetune(load_config(manifest, common + ["name=xcam_bad2", "data.extra_cameras=[agentview]"]))
+    assert not (tmp_path / "runs" / "xcam_bad").exists() and not (tmp_path / "runs" / "xcam_bad2").exists()

@@ -33,7 +33,7 @@ def _batch(B: int, T: int, size: int, seed: int = 0, reset_at: int | None = None
         is_first[0, reset_at] = True
         terminal[0, reset_at - 1] = True
     return {
-        "image": torch.from_numpy(np.clip(img, 0, 255).astype(np.uint8)),
+        "image_agentview": torch.from_numpy(np.clip(img, 0, 255).astype(np.uint8)),
         "action": torch.from_numpy(rng.uniform(-1, 1, (B, T, A)).astype(np.float32)),
         "reward": torch.from_numpy((rng.random((B, T)) < 0.2).astype(np.float32)),
         "is_first": torch.from_numpy(is_first),
@@ -51,10 +51,10 @@ def test_forward_loss_is_the_loss_of_the_public_pieces():
     torch.manual_seed(7)
     _, metrics = wm(batch)
     torch.manual_seed(7)
-    images = batch["image"]
+    images = batch["image_agentview"]
     is_first = batch["is_first"].clone()
     is_first[:, 0] = True
-    post, prior = wm.rssm.observe(wm.embed(images), wm.shift_actions(batch["action"]), is_first)
+    post, prior = wm.rssm.observe(wm.embed({"agentview": images}), wm.shift_actions(batch["action"]), is_first)
     recon = wm.decode(wm.feature(post))  # (B, T, S, S, 3)
     target = to_float_images(images.flatten(0, 1), 16).permute(0, 2, 3, 1).reshape(recon.shape)
     image_loss = (recon - target).square().sum((2, 3, 4)).mean()
