@@ -86,9 +86,11 @@ class TrainLoopConfig:
 class PretrainConfig(TrainLoopConfig):
     """World-model pretraining on the mixture, flow as the action."""
 
-    action_source: Literal["flow", "eef"] = "flow"
+    action_source: Literal["flow", "eef", "none"] = "flow"
     """``flow``: the flow encoder's output is the action; ``eef``: the datasets' robot actions
-    (the flow-vs-eef ablation; every dataset must have actions)."""
+    (the flow-vs-eef ablation; every dataset must have actions); ``none``: a zero action (video
+    only: the control that shows how much of pretraining's gain comes from the flow action and
+    how much from seeing more frames)."""
 
 
 @dataclass

@@ -70,7 +70,7 @@ def open_loop(wm: WorldModel, images: dict[str, torch.Tensor], actions: torch.Te
 
 
 def _episode_inputs(wm: WorldModel, normalizer: Normalizer | None, checkpoint, ds, episode: int, offset: int, length: int,
-                    device) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+                    device, zero_actions: bool = False) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
     start, _ = ds.episode_bounds(episode)
     start += offset
     cam = wm.camera
@@ -78,6 +78,8 @@ def _episode_inputs(wm: WorldModel, normalizer: Normalizer | None, checkpoint, d
     if normalizer is not None:
         a = torch.from_numpy(ds.read("action", start, start + length)).float()[None].to(device)
         return images, normalizer.normalize(a).clamp(-1, 1)
+    if zero_actions:
+        return images, torch.zeros(1, length, wm.action_dim, device=device)
     if wm.flow_encoder is None:
         raise LpsError(f"{checkpoint}: the model has neither an action normalizer nor a flow encoder")
 
@@ -88,10 +90,12 @@ def _episode_inputs(wm: WorldModel, normalizer: Normalizer | None, checkpoint, d
 def predict_report(
     wm: WorldModel, normalizer: Normalizer | None, ds, episodes: list[int], out_dir: str | Path,
     context: int = 5, horizon: int = 16, max_rows: int = 4, stride: int | None = None, checkpoint: str | Path | None = None,
+    zero_actions: bool = False,
 ) -> dict[str, Any]:
     """Open-loop report over ``episodes`` of dataset ``ds`` (see the module docstring): the
     robot's actions go in through ``normalizer`` (None: a flow-pretrained model's flow does);
-    ``checkpoint`` names the model in the report.
+    ``checkpoint`` names the model in the report; ``zero_actions``: a model pretrained on video
+    alone (``pretrain.action_source=none``) imagines with zero actions.
 
     Each episode gives windows of ``context + horizon`` frames starting every ``stride`` frames
     (default: ``horizon``), so the report covers the whole episode, not only its start.
@@ -110,7 +114,7 @@ def predict_report(
     windows = []
     for e in usable:
         for off in range(0, int(lengths[e]) - length + 1, stride):
-            images, actions = _episode_inputs(wm, normalizer, checkpoint, ds, e, off, length, device)
+            images, actions = _episode_inputs(wm, normalizer, checkpoint, ds, e, off, length, device, zero_actions)
             results.append(open_loop(wm, images, actions, context))
             windows.append([e, off])
     mse = torch.cat([r["mse"] for r in results]).mean(0)
@@ -160,4 +164,4 @@ def predict_from_run(path: str | Path, out_dir: str | Path | None = None, contex
         held = held[:episodes]
     out = Path(out_dir) if out_dir is not None else loaded.checkpoint.parent.parent / "predict"
     return predict_report(loaded.model, loaded.normalizer, ds, held, out, context, horizon, stride=stride,
-                          checkpoint=loaded.checkpoint)
+                          checkpoint=loaded.checkpoint, zero_actions=loaded.meta.get("action_source") == "none")

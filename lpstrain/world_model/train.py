@@ -89,7 +89,8 @@ def _common(batch: dict[str, Any], cameras: list[str], device: torch.device) -> 
 
 
 def pretrain_data(cfg) -> StageData:
-    """The pretraining mixture: images + flow (``flow``) or per-dataset normalized actions (``eef``)."""
+    """The pretraining mixture: images + flow (``flow``), per-dataset normalized actions
+    (``eef``) or zero actions (``none``, video only)."""
     entries = pretrain_entries(cfg)
     cam = cfg.data.camera
     source = cfg.pretrain.action_source
@@ -102,7 +103,7 @@ def pretrain_data(cfg) -> StageData:
             raise LpsError(f"dataset {e.dataset!r} has no camera {cam!r} (cameras: {', '.join(ds.spec.cameras)}); set data.camera")
         if source == "flow":
             require_flow_done(ds, cam, e.episodes)
-        else:
+        elif source == "eef":
             if ds.spec.action_space is None:
                 raise LpsError(f"dataset {e.dataset!r} has no actions: pretrain.action_source=eef needs them (use flow)")
             if ds.spec.action_space.dim != action_dim:
@@ -111,7 +112,7 @@ def pretrain_data(cfg) -> StageData:
                     "pretrain.action_source=eef needs equal action dimensions"
                 )
             norms.append(Normalizer(get_stats(ds, "action"), cfg.finetune.action_norm))
-    keys.append(flow_key(cam) if source == "flow" else "action")
+    keys += {"flow": [flow_key(cam)], "eef": ["action"], "none": []}[source]
     window = WindowDataset(entries, keys, cfg.pretrain.seq_len)
 
     if source == "flow":
@@ -120,6 +121,12 @@ def pretrain_data(cfg) -> StageData:
             out["flow"] = _frames(batch, flow_key(cam), device).float()
             return out
         stats: dict[str, Any] = {"action_normalizer": None}
+    elif source == "none":
+        def prepare(batch, device):
+            out = _common(batch, [cam], device)
+            out["action"] = torch.zeros(*out["reward"].shape, action_dim, device=device)
+            return out
+        stats = {"action_normalizer": None}
     else:
         centers = torch.from_numpy(np.stack([n.center for n in norms]))
         scales = torch.from_numpy(np.stack([n.scale for n in norms]))

@@ -73,3 +73,27 @@ def test_the_levers_grid_reuses_the_table_runs_and_never_its_test_evaluations():
         assert (cfg.value.steps, cfg.value.units, cfg.value.horizon) == (row30.value.steps, row30.value.units, row30.value.horizon)
         if cfg.data.target_episodes == 30:
             assert cfg.run_dir("policy") == row30.run_dir("policy") and cfg.run_dir("finetune") == row30.run_dir("finetune")
+
+
+def test_the_pretraining_action_grid_differs_from_the_table_in_the_action_alone():
+    """lift_sim_cpu_pretrain_action.yaml (flow / eef / none): its flow rows are lift_sim_cpu.yaml's
+    own rows (every stage's run reused), and each eef / none row steers the same policy with
+    the same settings but the pretraining action, from a pretraining of its own."""
+    root = MANIFESTS[0].parent
+    table = {v.set[0]: load_config(root / "lift_sim_cpu.yaml", v.set) for v in load_config(root / "lift_sim_cpu.yaml").grid}
+    grid = load_config(root / "lift_sim_cpu_pretrain_action.yaml")
+    assert grid.train_seeds == load_config(root / "lift_sim_cpu.yaml").train_seeds
+    sources = {}
+    for v in grid.grid:
+        cfg = load_config(root / "lift_sim_cpu_pretrain_action.yaml", v.set)
+        row = table[f"name=lift_sim_cpu_{cfg.data.target_episodes}"]
+        sources.setdefault(cfg.data.target_episodes, set()).add(cfg.pretrain.action_source)
+        assert cfg.run_dir("policy") == row.run_dir("policy")
+        assert (cfg.world_model, cfg.finetune, cfg.value, cfg.eval, cfg.policy, cfg.data.camera) == (
+            row.world_model, row.finetune, row.value, row.eval, row.policy, row.data.camera)
+        assert cfg.pretrain.steps == row.pretrain.steps and cfg.data.pretrain == row.data.pretrain
+        if cfg.pretrain.action_source == "flow":
+            assert all(cfg.run_dir(s) == row.run_dir(s) for s in ("pretrain", "finetune", "value", "eval"))
+        else:
+            assert cfg.run_dir("pretrain") not in (row.run_dir("pretrain"),) and cfg.run_dir("eval") != row.run_dir("eval")
+    assert sources == {30: {"flow", "eef", "none"}, 50: {"flow", "eef", "none"}}

@@ -165,6 +165,32 @@ def test_eef_pretraining_uses_robot_actions(store, tmp_path):
     assert meta["action_source"] == "eef" and set(stats["pretrain_action_normalizers"]) == {"lift_iiwa", "lift_ur5e"}
 
 
+def test_video_only_pretraining_has_no_action(store, tmp_path):
+    """pretrain.action_source=none (the flow-vs-none control): a dataset of video alone (no
+    actions, no flow) pretrains with a zero action; finetuning and the open-loop report take it."""
+    from lpsdata.stats import compute_stats
+    from lpsdata.store import Store
+    from lpstrain.world_model.predict import predict_from_run
+    from tests.factories import make_spec, make_store
+
+    video = make_store(tmp_path / "video.zarr", {"play": (make_spec("play", image_size=32, action_dim=None), [20, 20])})
+    with Store.open(video, "a") as s:
+        compute_stats(s["play"])
+        assert not s["play"].has("flow_agentview") and s["play"].spec.action_space is None
+    manifest = write_manifest(tmp_path, store, "none")
+    cfg = load_config(manifest, ["pretrain.action_source=none", "pretrain.steps=3",
+                                 f"data.pretrain=[{{dataset: play, store: {video}}}]"])
+    pre = run_pretrain(cfg)
+    loaded = load_checkpoint(pre, "world_model")
+    assert loaded.meta["action_source"] == "none" and loaded.model.flow_encoder is None
+    rows = [json.loads(line) for line in (pre / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 3 and all(r["train/loss"] == r["train/loss"] for r in rows)
+    rep = predict_from_run(pre, tmp_path / "pred", cfg=cfg)
+    assert len(rep["mse_per_step"]) == 16
+    ft = run_finetune(load_config(manifest, ["finetune.steps=1", f"finetune.pretrained_run={pre}", "name=none_ft"]))
+    assert load_checkpoint(ft, "world_model").normalizer is not None
+
+
 def test_resume_matches_uninterrupted_run(store, tmp_path):
     manifest = write_manifest(tmp_path, store, "resume")
     common = ["finetune.from_pretrained=false", "finetune.log_every=1", "finetune.ckpt_every=3"]
