@@ -156,6 +156,9 @@ class FlowRecipe:
     """Camera whose flow is computed."""
     method: str = "dis-medium"
     """Flow method (``lps flow compute --help`` lists them)."""
+    params: dict[str, bool | int | float | str] = field(default_factory=dict)
+    """Parameters of the method, as ``lps flow compute --param KEY=VALUE`` gives them (e.g. the
+    still-pixel gate of a fixed real camera: ``{still_threshold: 6, still_radius: 4}``)."""
     datasets: list[str] = field(default_factory=list)
     """Datasets (empty: every dataset of the store)."""
     workers: int = 1

@@ -63,7 +63,7 @@ def build_store(cfg, log: Callable[[str], None] = print, progress: bool = True) 
         report["ingest"].append({"dataset": r.dataset, "added": r.episodes_added})
     for f in recipe.flow:
         for t in compute_flow(store, datasets=f.datasets or None, camera=f.camera, method=f.method,
-                              workers=f.workers, progress=progress):
+                              params=f.params or None, workers=f.workers, progress=progress):
             if t.episodes_computed:
                 log(f"store: flow_{t.camera} of {t.dataset}: {t.episodes_computed} episodes computed")
             report["flow"].append({"dataset": t.dataset, "camera": t.camera, "computed": t.episodes_computed})

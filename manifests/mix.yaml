@@ -14,8 +14,9 @@
 #   done
 #   lps ingest video /path/to/human_videos/*.mp4 --store data/human.zarr --dataset human_video \
 #     --image-size 84 --camera-name agentview
-#   for s in data/sim.zarr data/real.zarr data/human.zarr; do
-#     lps flow compute --store $s --camera agentview
+#   lps flow compute --store data/sim.zarr --camera agentview
+#   for s in data/real.zarr data/human.zarr; do   # real cameras: the still-pixel gate (manifests/real.yaml says why)
+#     lps flow compute --store $s --camera agentview --param still_threshold=6 --param still_radius=4
 #   done
 #
 # Every dataset stores the camera the world model reads as `agentview`. Weights are per

@@ -13,10 +13,14 @@
 #     lps ingest oxe --data-dir $OXE/$ds --store data/real.zarr --episodes 500 \
 #       --min-len 32 --max-len 300 --image-size 84 --camera-name primary=agentview
 #   done
-#   lps flow compute --store data/real.zarr --camera agentview
+#   lps flow compute --store data/real.zarr --camera agentview --param still_threshold=6 --param still_radius=4
 #   lps collect robosuite --store data/sim.zarr --task Lift --robot Panda --episodes 100
 #   lps flow compute --store data/sim.zarr --camera agentview
 #
+# A real camera's sensor noise moves a fixed camera's static background: 0.4-1.0 px of flow for
+# every DIS preset at 1.5 grey levels of noise, against 0.01 px with the still-pixel gate (6 grey
+# levels, 4 px), which keeps 77-88% of the arm's moving pixels (benchmarks/flow_background.py,
+# results/flow_background_noise1.5.json). Rendered frames have no noise and need no gate.
 # Re-running an ingest resumes (episodes already in the store count towards --episodes).
 # bridge/0.1.0 of the current TFDS catalog and Octo's bridge_dataset both ingest as `bridge`.
 name: real

@@ -489,3 +489,22 @@ def test_camera_choice_grid_is_on_dev_and_reuses_the_table_runs():
     assert wrist.world_model == ref.world_model and wrist.value == ref.value
     cfg = load_config(ROOT / "manifests" / "lift_sim_cpu_camera.yaml")
     assert {f.camera for f in cfg.store_recipe.flow} == {"robot0_eye_in_hand", "agentview"}
+
+
+def test_store_recipe_flow_passes_the_method_parameters(tmp_path):
+    """store_recipe.flow[].params reach the flow method (the still-pixel gate of a real camera),
+    and the store records them."""
+    from lpsdata.store import Store
+    from lpstrain.recipe import build_store
+
+    store = make_store(tmp_path / "s.zarr", {"cam": (make_spec("cam", image_size=16), [6])})
+    manifest = tmp_path / "m.yaml"
+    manifest.write_text(f"name: gate\nstore: {store}\npreset: tiny\nstore_recipe:\n  flow:\n"
+                        "    - {camera: agentview, method: dis-ultrafast, params: {still_threshold: 6, still_radius: 4}}\n")
+    report = build_store(load_config(manifest), log=lambda _: None, progress=False)
+    assert report["flow"] == [{"dataset": "cam", "camera": "agentview", "computed": 1}]
+    with Store.open(store) as s:
+        params = s["cam"].attrs["flow"]["agentview"]["params"]
+    assert params["still_threshold"] == 6 and params["still_radius"] == 4
+    with pytest.raises(LpsError, match="store_recipe.flow"):
+        load_config(manifest, ["store_recipe.flow=[{camera: agentview, params: {still_threshold: [1]}}]"])
