@@ -16,7 +16,7 @@ def predict(
     out: str = typer.Option(None, "--out", "-o", help="Output directory (default: <run>/predict): open_loop.png (truth, imagined and error rows per window) and open_loop.json."),
     context: int = typer.Option(5, "--context", help="Real frames the model filters before imagining."),
     horizon: int = typer.Option(16, "--horizon", help="Imagined steps."),
-    episodes: int = typer.Option(None, "--episodes", help="Use only the first N held-out episodes."),
+    episodes: int = typer.Option(None, "--episodes", help="Use only the first N episodes the model did not train on (held out, or past data.target_episodes)."),
     stride: int = typer.Option(None, "--stride", help="Frames between window starts in an episode (default: the horizon)."),
     manifest: str = typer.Option(None, "--manifest", help="Take the target dataset and held-out split from this manifest instead of the run's config."),
     device: str = typer.Option("auto", "--device", help="auto, cpu, cuda or cuda:N."),

@@ -152,14 +152,18 @@ def predict_report(
 
 def predict_from_run(path: str | Path, out_dir: str | Path | None = None, context: int = 5, horizon: int = 16,
                      episodes: int | None = None, device: str = "auto", cfg=None, stride: int | None = None) -> dict[str, Any]:
-    """``lps wm predict``: load the world model at ``path`` and report on the held-out target
-    episodes of its run's config (or of ``cfg``)."""
+    """``lps wm predict``: load the world model at ``path`` and report on the target episodes
+    its run's config (or ``cfg``) did not train on: the held-out ones and those past
+    ``data.target_episodes``."""
     loaded = load_checkpoint(path, "world_model", device)
     if cfg is None:
         cfg = from_dict(ExperimentConfig, loaded.config, str(loaded.checkpoint / "config.json"))
-    ds, _, held = target_split(cfg)
+    ds, train, _ = target_split(cfg)
+    trained = set(train)
+    held = [e for e in range(ds.num_episodes) if e not in trained]  # held out, or past data.target_episodes
     if not held:
-        raise LpsError("data.heldout_episodes is 0: no held-out episodes to predict (set data.heldout_episodes)")
+        raise LpsError(f"every episode of {ds.name!r} was trained on: no episode to predict (set data.heldout_episodes, "
+                       "or data.target_episodes below the dataset's episodes)")
     if episodes is not None:
         held = held[:episodes]
     out = Path(out_dir) if out_dir is not None else loaded.checkpoint.parent.parent / "predict"

@@ -303,6 +303,13 @@ def test_finetuning_adds_the_extra_cameras_to_a_pretrained_model(store, tmp_path
     assert float(loaded.model.extra_cameras.gates.detach().abs()) > 0  # trained in
     rows = [json.loads(line) for line in (ft / "metrics.jsonl").read_text().splitlines()]
     assert all("train/image_robot0_eye_in_hand" in r for r in rows)
+    # open-loop prediction of the two-camera model on the episodes it did not train on: the
+    # held-out one, and those past data.target_episodes
+    from lpstrain.world_model.predict import predict_from_run
+
+    assert predict_from_run(ft, tmp_path / "pred", horizon=8)["episodes"] == [2]
+    fewer = load_config(manifest, common + ["data.extra_cameras=[robot0_eye_in_hand]", "data.target_episodes=1"])
+    assert predict_from_run(ft, tmp_path / "pred1", horizon=8, cfg=fewer)["episodes"] == [1, 2]
 
     with pytest.raises(LpsError, match=r"no camera 'sideview'.*data\.extra_cameras\[0\]"):
         run_finetune(load_config(manifest, common + ["name=xcam_bad", "data.extra_cameras=[sideview]"]))
