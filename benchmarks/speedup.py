@@ -5,7 +5,8 @@ unpacked with ``git archive`` into a temporary directory. Each round runs one pr
 side (the order alternates from round to round so that both meet the same machine load); a probe
 imports ``lpsdata`` / ``lpstrain`` from its side's tree, builds the stage's model at the same
 sizes from the same seed, and times ``--steps`` train steps (loss, backward, optimizer) on one
-fixed synthetic batch after a warm-up step. Reported per stage: the median step time of each
+fixed synthetic batch after a warm-up step, under the autocast its own training loop uses with
+``amp`` on (``--no-amp``: float32 on both sides, the code alone). Reported per stage: the median step time of each
 side, their ratio (this tree / baseline, below 1 is faster), and the largest relative difference
 between the two sides' losses at the same step (the speed-up's numerics: same batch, same seed).
 
@@ -36,7 +37,31 @@ A, P = 7, 9
 
 
 # ---------------------------------------------------------------------------- probe (one side)
-def _policy_step(batch_size: int):
+def _loop_autocast(stage: str, amp: bool):
+    """The autocast context this tree's training loop of ``stage`` wraps its forward pass in on
+    the CPU with ``amp`` on (off: a no-op), whatever that tree's rule was: the policy's loop
+    calls ``autocast(device, amp)``; the world model's called ``autocast(device, amp, cpu=True)``
+    in the trees where only it could run bfloat16 on the CPU."""
+    import contextlib
+
+    import torch
+
+    if not amp:
+        return contextlib.nullcontext()
+    try:
+        from lpstrain.training import autocast
+    except ImportError:  # trees before lpstrain.training
+        from lpstrain.runs import autocast
+    cpu = torch.device("cpu")
+    if stage == "world_model":
+        try:
+            return autocast(cpu, True, cpu=True)
+        except TypeError:
+            pass
+    return autocast(cpu, True)
+
+
+def _policy_step(batch_size: int, amp: bool):
     import numpy as np
     import torch
 
@@ -60,7 +85,8 @@ def _policy_step(batch_size: int):
     def step() -> float:
         gen = torch.Generator().manual_seed(step_no[0])
         step_no[0] += 1
-        loss = policy.compute_loss(batch, generator=gen)
+        with _loop_autocast("policy", amp):
+            loss = policy.compute_loss(batch, generator=gen)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -69,7 +95,7 @@ def _policy_step(batch_size: int):
     return step
 
 
-def _world_model_step(batch_size: int):
+def _world_model_step(batch_size: int, amp: bool):
     import numpy as np
     import torch
 
@@ -85,8 +111,10 @@ def _world_model_step(batch_size: int):
     img = np.clip(np.repeat(np.repeat(base, 8, 2), 8, 3) + rng.normal(0, 8, (batch_size, T, 64, 64, 3)), 0, 255)
     is_first = np.zeros((batch_size, T), bool)
     is_first[:, 0] = True
+    frames = torch.from_numpy(img.astype(np.uint8))
     batch = {
-        "image_agentview": torch.from_numpy(img.astype(np.uint8)),
+        "image_agentview": frames,
+        "image": frames,  # the key of trees whose world model had one camera
         "action": torch.from_numpy(rng.uniform(-1, 1, (batch_size, T, A)).astype(np.float32)),
         "reward": torch.from_numpy((rng.random((batch_size, T)) < 0.05).astype(np.float32)),
         "is_first": torch.from_numpy(is_first),
@@ -98,7 +126,8 @@ def _world_model_step(batch_size: int):
     def step() -> float:
         torch.manual_seed(step_no[0])  # the RSSM's latent samples
         step_no[0] += 1
-        loss, _ = model(batch)
+        with _loop_autocast("world_model", amp):
+            loss, _ = model(batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1000.0)
@@ -111,12 +140,12 @@ def _world_model_step(batch_size: int):
 PROBES = {"policy": (_policy_step, 64), "world_model": (_world_model_step, 8)}
 
 
-def probe(stage: str, steps: int, batch_size: int | None, threads: int) -> dict:
+def probe(stage: str, steps: int, batch_size: int | None, threads: int, amp: bool) -> dict:
     import torch
 
     torch.set_num_threads(threads)
     make, default_batch = PROBES[stage]
-    step = make(batch_size or default_batch)
+    step = make(batch_size or default_batch, amp)
     losses = [step()]  # warm-up
     wall, cpu = [], []
     for _ in range(steps):
@@ -142,12 +171,22 @@ def unpack(rev: str) -> Path:
 def run_probe(tree: Path, stage: str, args) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS=str(args.threads))
     cmd = [sys.executable, str(Path(__file__).resolve()), "--probe", stage, "--steps", str(args.steps),
-           "--threads", str(args.threads)] + (["--batch", str(args.batch)] if args.batch else [])
+           "--threads", str(args.threads)] + (["--batch", str(args.batch)] if args.batch else []) + (
+           ["--no-amp"] if args.no_amp else [])
     out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
     res = json.loads(out.strip().splitlines()[-1])
     if Path(res["lpstrain"]).resolve() != (tree / "lpstrain").resolve():
         raise RuntimeError(f"the probe imported lpstrain from {res['lpstrain']}, not from {tree}")
     return res
+
+
+def _cpu_bf16() -> bool:
+    import torch
+
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
 
 
 def main() -> None:
@@ -158,11 +197,13 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=3, help="timed steps per probe")
     ap.add_argument("--batch", type=int, default=None, help="batch size (default: 64 policy windows, 8 sequences)")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--no-amp", action="store_true",
+                    help="both sides in float32 (default: each under its own training loop's autocast with amp on)")
     ap.add_argument("--out", default="benchmarks/results/speedup.json")
     ap.add_argument("--probe", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.probe:
-        print(json.dumps(probe(args.probe, args.steps, args.batch, args.threads)))
+        print(json.dumps(probe(args.probe, args.steps, args.batch, args.threads, not args.no_amp)))
         return
     rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", args.baseline_rev], check=True, capture_output=True,
                          text=True).stdout.strip()
@@ -172,6 +213,7 @@ def main() -> None:
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     results = {"baseline_rev": rev, "current_rev": head, "current_uncommitted_changes": bool(dirty),
                "threads": args.threads, "steps_per_probe": args.steps, "rounds": args.rounds,
+               "amp": not args.no_amp, "cpu_bf16": _cpu_bf16(),
                "machine": platform.machine(), "load_average_start": list(os.getloadavg()), "stages": {}}
     for stage in args.stages.split(","):
         if stage not in PROBES:

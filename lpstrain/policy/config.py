@@ -69,7 +69,9 @@ class PolicyConfig:
     """Newest checkpoints kept on disk (older ones are deleted after a new one is whole); 0: all
     (``select=best_dev`` and the learning curve choose among the kept ones)."""
     amp: bool = True
-    """bfloat16 autocast on CUDA (ignored on the CPU)."""
+    """bfloat16 autocast on CUDA, and on CPUs with native bfloat16 (AVX512-BF16 / AMX); float32
+    elsewhere (:func:`lpstrain.training.autocast`, the rule of every stage). Losses and weights
+    stay float32."""
     select: Literal["last", "best_dev"] = "last"
     """Which checkpoint BC and steering use (:mod:`lpstrain.policy.select`): ``last``, or
     ``best_dev``, the kept checkpoint with the highest success on dev episodes (ties: the later

@@ -255,7 +255,7 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
             batch = data.prepare(raw, device)
             # latent sampling noise depends only on (seed, rank, step): exact resume
             torch.manual_seed(step_seed(cfg.seed, step, Stream.WORLD_MODEL, rank=dist.rank))
-            with autocast(device, tc.amp, cpu=True):
+            with autocast(device, tc.amp):
                 loss, metrics = net(batch)
             if not torch.isfinite(loss):  # before the update: the last checkpoint stays usable
                 raise LpsError(f"{stage}: the loss became {float(loss)} at step {step + 1}; lower {stage}.lr")

@@ -106,3 +106,32 @@ def test_training_losses_on_a_fixed_batch_match_the_contiguous_layout():
             losses[name].append(float(loss.detach()))
     assert losses["channels_last"][-1] < losses["channels_last"][0]
     np.testing.assert_allclose(losses["channels_last"], losses["contiguous"], rtol=1e-3)
+
+
+def test_bfloat16_autocast_keeps_the_loss_curve_on_a_fixed_batch():
+    """policy.amp on a CPU with native bfloat16 (lpstrain.training.autocast): forty AdamW steps
+    on one batch under bfloat16 autocast follow the float32 curve, forced here whatever this
+    CPU has (autocast runs bfloat16 without native kernels too, only slower)."""
+    rng = np.random.default_rng(0)
+    curves = {}
+    for name in ("float32", "bfloat16"):
+        p = _policy()
+        s = p.encoder.image_size
+        batch = {f"image_{c}": torch.from_numpy(rng.integers(0, 256, (8, 2, s, s, 3), dtype=np.uint8)) for c in CAMS}
+        batch["proprio"] = torch.from_numpy(rng.uniform(-1, 1, (8, 2, 9)).astype(np.float32))
+        batch["action"] = torch.from_numpy(rng.uniform(-1, 1, (8, p.pred_horizon, 7)).astype(np.float32))
+        rng = np.random.default_rng(0)  # the same batch for both
+        opt = torch.optim.AdamW([q for q in p.parameters() if q.requires_grad], lr=1e-3)
+        p.train()
+        curves[name] = []
+        for step in range(40):
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=name == "bfloat16"):
+                loss = p.compute_loss(batch, torch.Generator().manual_seed(0))  # the same noise: a curve to fit
+            assert loss.dtype == torch.float32  # the loss and the weights stay float32
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            curves[name].append(float(loss.detach()))
+    f32, bf16 = np.array(curves["float32"]), np.array(curves["bfloat16"])
+    assert f32[-1] < 0.5 * f32[0] and bf16[-1] < 0.5 * bf16[0]
+    np.testing.assert_allclose(bf16, f32, rtol=0.02)  # the same curve, to bfloat16's precision

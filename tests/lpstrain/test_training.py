@@ -64,15 +64,21 @@ def test_step_seeds_are_the_streams_runs_were_trained_with():
     assert step_seed(3, 5, Stream.POLICY, rank=1) == step_seed(3, 5, Stream.POLICY)  # drawn for the global batch
 
 
-def test_autocast_on_the_cpu_only_where_the_caller_allows_it():
+def test_autocast_has_one_meaning_for_every_stage(monkeypatch):
+    """``amp``: bfloat16 on CUDA and on CPUs with native bfloat16 kernels, float32 elsewhere or
+    when off: the policy's step, the world model's and the value's follow the same rule."""
+    import lpstrain.training as training
+
     cpu = torch.device("cpu")
     x = torch.ones(2, 2)
-    with autocast(cpu, True):  # the policy's: CUDA only
+    with autocast(cpu, False):
         assert (x @ x).dtype == torch.float32
-    with autocast(cpu, False, cpu=True):
-        assert (x @ x).dtype == torch.float32
-    with autocast(cpu, True, cpu=True):  # the world model's: also on CPUs with native bfloat16
+    with autocast(cpu, True):
         assert (x @ x).dtype == (torch.bfloat16 if cpu_bf16_supported() else torch.float32)
+    for native, dtype in ((True, torch.bfloat16), (False, torch.float32)):
+        monkeypatch.setattr(training, "cpu_bf16_supported", lambda native=native: native)
+        with autocast(cpu, True):
+            assert (x @ x).dtype == dtype
 
 
 def _saved(tmp_path, name: str, modules: dict[str, torch.nn.Module], stats: dict, meta: dict):
