@@ -50,13 +50,18 @@ def cpu_bf16_supported() -> bool:
         return False
 
 
+def uses_bf16(device: torch.device, enabled: bool) -> bool:
+    """Whether :func:`autocast` runs bfloat16 on ``device`` (what a stage's header reports)."""
+    return enabled and (device.type == "cuda" or (device.type == "cpu" and cpu_bf16_supported()))
+
+
 def autocast(device: torch.device, enabled: bool):
     """bfloat16 autocast of a training forward pass when ``enabled`` (every stage's ``amp``):
     on CUDA always; on the CPU only with native bfloat16 kernels (:func:`cpu_bf16_supported`;
     elsewhere it is slower than float32). Otherwise a no-op context. Losses and weights stay
     float32. On such CPUs the world model's train step is about 1.6-1.9x faster
     (``benchmarks/wm_speed.py``), the policy's about 1.4x (``benchmarks/speedup.py``)."""
-    if enabled and (device.type == "cuda" or (device.type == "cpu" and cpu_bf16_supported())):
+    if uses_bf16(device, enabled):
         return torch.autocast(device.type, dtype=torch.bfloat16)
     return contextlib.nullcontext()
 

@@ -36,7 +36,7 @@ from lpstrain.data import pretrain_entries, target_entry, target_split
 from lpstrain.distributed import barrier, data_parallel, finish, init_distributed, local_device, mean_over_ranks
 from lpstrain.metrics import StepTimer, announce, header, progress
 from lpstrain.runs import Run, find_checkpoint, load_weights, resolve_device, seed_everything
-from lpstrain.training import Checkpoints, Stream, autocast, checkpoint_meta, step_loader, step_seed
+from lpstrain.training import Checkpoints, Stream, autocast, checkpoint_meta, step_loader, step_seed, uses_bf16
 from lpstrain.world_model.config import TrainLoopConfig
 from lpstrain.world_model.model import CORE_MODULES, WorldModel, config_from_meta, resize_flow, resize_images, world_model_meta
 
@@ -245,7 +245,8 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
 
     n_params = sum(p.numel() for p in model.parameters())
     announce(header(stage, n_params, device, dist.world_size, data.dataset.entries, start_step, tc.steps, tc.batch_size,
-                    extra=f"action {data.meta['action_source']}"), dist.is_main)
+                    extra=f"action {data.meta['action_source']} | "
+                          f"{'bfloat16 autocast' if uses_bf16(device, tc.amp) else 'float32'}"), dist.is_main)
     bar = progress(stage, tc.steps, start_step, dist.is_main)
     step = start_step
     timer = StepTimer()

@@ -79,6 +79,7 @@ def test_autocast_has_one_meaning_for_every_stage(monkeypatch):
         monkeypatch.setattr(training, "cpu_bf16_supported", lambda native=native: native)
         with autocast(cpu, True):
             assert (x @ x).dtype == dtype
+        assert training.uses_bf16(cpu, True) is native and training.uses_bf16(cpu, False) is False
 
 
 def _saved(tmp_path, name: str, modules: dict[str, torch.nn.Module], stats: dict, meta: dict):
