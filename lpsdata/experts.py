@@ -65,9 +65,12 @@ EXPERT_TASKS = {
     # The Robotiq 85 (UR5e, Kinova3) stops with its fingertips ~5.6 cm apart (its linkage
     # collides with itself in robosuite 1.5.2): it cannot close on the 3.2 cm handle.
     "NutAssemblySquare": ("Panda", "IIWA"),
-    # Both arms the same robot. IIWA (Robotiq 140) not yet: in a first try its hand stopped
-    # 2.7 cm above the axis of the hammer's handle (lying on the start bin's floor) and closed
-    # without both pads on it, three grasps in a row.
+    # Both arms the same robot. IIWA (Robotiq 140) not yet: its hand stops 3 cm above the axis
+    # of the hammer's handle, which lies on the start bin's floor (grip site at z 0.856 against
+    # the axis at 0.826, episode 0), and closes without both pads on it. Open, the Robotiq 140's
+    # fingertips stand 7 cm to each side of the grip site with their lower ends at its height
+    # and their pads 3 cm above it, so the fingertips reach the floor before the pads are low
+    # enough to close around a 3 cm handle.
     "TwoArmTransport": ("Panda",),
 }
 
