@@ -4,9 +4,9 @@
 # the policy's plans without signal, and its similarity penalty is tiny (-0.03 at cosine 0.93).
 # Two levers, each against the BC it steers, on the same 50 dev episodes at the Lift horizon:
 #
-# - fewer demos (10), where BC is far from its ceiling and there is room for steering to help;
 # - the penalty's scale (value.penalty_scale 10): the value learns more from the gap between the
-#   expert's and the policy's imagined states.
+#   expert's and the policy's imagined states (the 30-demo rows, first: they train a value only);
+# - fewer demos (10), where BC is far from its ceiling and there is room for steering to help.
 #
 #   lps experiment manifests/lift_sim_cpu_levers.yaml
 #
@@ -95,16 +95,6 @@ store_recipe:
     - {camera: robot0_eye_in_hand, method: dis-medium}
   stats: true
 grid:
-  - label: "10 demos"
-    set: ["name=lift_sim_cpu_10", "data.target_episodes=10", "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain"]
-    methods: [bc, lps]
-    names: {lps: "LPS-sim*"}
-  - label: "10 demos"
-    set: ["name=lift_sim_cpu_10_penalty10", "data.target_episodes=10", "value.penalty_scale=10",
-          "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_10/policy",
-          "stage_dirs.finetune=runs/lift_sim_cpu_10/finetune"]
-    methods: [lps]
-    names: {lps: "LPS-sim*, penalty x10"}
   - label: "30 demos"
     set: ["name=lift_sim_cpu_30", "data.target_episodes=30", "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain",
           "stage_dirs.eval=runs/lift_sim_cpu_levers_30/eval"]
@@ -114,5 +104,15 @@ grid:
     set: ["name=lift_sim_cpu_30_penalty10", "data.target_episodes=30", "value.penalty_scale=10",
           "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_30/policy",
           "stage_dirs.finetune=runs/lift_sim_cpu_30/finetune"]
+    methods: [lps]
+    names: {lps: "LPS-sim*, penalty x10"}
+  - label: "10 demos"
+    set: ["name=lift_sim_cpu_10", "data.target_episodes=10", "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain"]
+    methods: [bc, lps]
+    names: {lps: "LPS-sim*"}
+  - label: "10 demos"
+    set: ["name=lift_sim_cpu_10_penalty10", "data.target_episodes=10", "value.penalty_scale=10",
+          "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_10/policy",
+          "stage_dirs.finetune=runs/lift_sim_cpu_10/finetune"]
     methods: [lps]
     names: {lps: "LPS-sim*, penalty x10"}
