@@ -25,7 +25,9 @@ from tests.lpstrain.wm_fixtures import make_wm_store, write_manifest
 
 ROOT = Path(__file__).resolve().parents[2]
 STAGES = ("pretrain", "policy", "finetune", "value")
-ARGS = ["device=cpu", "data.policy_cameras=agentview"]
+# The policy in float32: two ranks are checked against one process to float32's precision
+# (bfloat16 autocast, amp's meaning on CPUs that have it, rounds the two reductions differently).
+ARGS = ["device=cpu", "data.policy_cameras=agentview", "policy.amp=false"]
 
 
 def torchrun(tmp: Path, *args: str, timeout: int = 240) -> subprocess.CompletedProcess:
