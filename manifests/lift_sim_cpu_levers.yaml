@@ -13,7 +13,9 @@
 # Shares the store and the pretrained world model of lift_sim_cpu.yaml (runs/lift_sim_cpu/
 # pretrain) and, for the 30-demo rows, the policy and finetuned world model of its training
 # seed 2 (runs/lift_sim_cpu_30/{policy,finetune}/seed2); every evaluation here is on dev
-# episodes, in runs/lift_sim_cpu_levers*/eval/, never in the grid's test evaluations.
+# episodes, never in the grid's test evaluations. The unchanged 30-demo row's dev evaluations are
+# those of lift_sim_cpu_camera.yaml's wrist row (runs/lift_sim_cpu_camera/eval, the same settings
+# and checkpoints: whichever runs first evaluates, the other reuses them).
 #
 # Cost on two CPU cores: the 10-demo policy (6000 steps + selection) ~21 min, its finetune and
 # two values ~8 min, dev evaluations ~15 min; with the 30-demo runs of lift_sim_cpu.yaml done.
@@ -97,7 +99,7 @@ store_recipe:
 grid:
   - label: "30 demos"
     set: ["name=lift_sim_cpu_30", "data.target_episodes=30", "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain",
-          "stage_dirs.eval=runs/lift_sim_cpu_levers_30/eval"]
+          "stage_dirs.eval=runs/lift_sim_cpu_camera/eval"]
     methods: [bc, lps]
     names: {lps: "LPS-sim*"}
   - label: "30 demos"
