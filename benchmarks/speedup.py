@@ -180,13 +180,12 @@ def run_probe(tree: Path, stage: str, args) -> dict:
     return res
 
 
-def _cpu_bf16() -> bool:
-    import torch
+def _this_tree_cpu_bf16() -> bool:
+    """Whether this machine has native bfloat16 kernels, by this tree's own test."""
+    sys.path.insert(0, str(ROOT))
+    from lpstrain.training import cpu_bf16_supported
 
-    try:
-        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-    except (AttributeError, RuntimeError):
-        return False
+    return cpu_bf16_supported()
 
 
 def main() -> None:
@@ -213,7 +212,7 @@ def main() -> None:
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     results = {"baseline_rev": rev, "current_rev": head, "current_uncommitted_changes": bool(dirty),
                "threads": args.threads, "steps_per_probe": args.steps, "rounds": args.rounds,
-               "amp": not args.no_amp, "cpu_bf16": _cpu_bf16(),
+               "amp": not args.no_amp, "cpu_bf16": _this_tree_cpu_bf16(),
                "machine": platform.machine(), "load_average_start": list(os.getloadavg()), "stages": {}}
     for stage in args.stages.split(","):
         if stage not in PROBES:

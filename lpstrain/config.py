@@ -88,6 +88,14 @@ class DataConfig:
         non_negative(self, "heldout_episodes", "num_workers")
         path_text(self, "target_store")
 
+    def world_model_cameras(self) -> list[str]:
+        """The cameras of the finetuned world model: ``camera``, then ``extra_cameras``."""
+        cams = [self.camera, *self.extra_cameras]
+        if len(set(cams)) != len(cams):
+            raise LpsError(f"data.extra_cameras {self.extra_cameras} repeats a camera of the world model "
+                           f"(data.camera is {self.camera!r})")
+        return cams
+
 
 @dataclass
 class GridVariant:

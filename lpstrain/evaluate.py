@@ -192,7 +192,7 @@ def _run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int 
     ec = cfg.eval
     device = resolve_device(cfg.device)
     policy = load_checkpoint(require_done(cfg, "policy"), "policy", device).model
-    cams = list(dict.fromkeys([*policy.cameras, *([cfg.data.camera, *cfg.data.extra_cameras] if method != "bc" else [])]))
+    cams = list(dict.fromkeys([*policy.cameras, *(cfg.data.world_model_cameras() if method != "bc" else [])]))
     if ec.split is None or ec.max_steps is None:
         raise LpsError("run_job needs a config from resolve_eval (a concrete eval.split and eval.max_steps)")
     base = split_base_seed(ec.split, seed)

@@ -51,8 +51,13 @@ def cpu_bf16_supported() -> bool:
 
 
 def uses_bf16(device: torch.device, enabled: bool) -> bool:
-    """Whether :func:`autocast` runs bfloat16 on ``device`` (what a stage's header reports)."""
+    """Whether :func:`autocast` runs bfloat16 on ``device``."""
     return enabled and (device.type == "cuda" or (device.type == "cpu" and cpu_bf16_supported()))
+
+
+def precision(device: torch.device, enabled: bool) -> str:
+    """What a stage's header says of its forward pass: ``bfloat16 autocast`` or ``float32``."""
+    return "bfloat16 autocast" if uses_bf16(device, enabled) else "float32"
 
 
 def autocast(device: torch.device, enabled: bool):

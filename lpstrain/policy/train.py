@@ -28,7 +28,7 @@ from lpstrain.distributed import barrier, data_parallel, finish, init_distribute
 from lpstrain.metrics import StepTimer, announce, header, progress
 from lpstrain.policy.model import DiffusionPolicy
 from lpstrain.runs import Run, resolve_device, seed_everything
-from lpstrain.training import Checkpoints, Stream, autocast, step_loader, step_seed, uses_bf16
+from lpstrain.training import Checkpoints, Stream, autocast, precision, step_loader, step_seed
 
 
 class PolicyWindows(TorchDataset):
@@ -169,8 +169,7 @@ def run_policy(cfg) -> Path:
     loss_fn = data_parallel(policy, device, dist, "compute_loss")
     n_params = sum(p.numel() for p in policy.parameters())
     announce(header("policy", n_params, device, dist.world_size, [entry], step, pc.steps, pc.batch_size,
-                    extra=f"{len(dataset):,} windows | {'bfloat16 autocast' if uses_bf16(device, pc.amp) else 'float32'}"),
-             dist.is_main)
+                    extra=f"{len(dataset):,} windows | {precision(device, pc.amp)}"), dist.is_main)
     bar = progress("policy", pc.steps, step, dist.is_main)
     losses: list[float] = []
     timer = StepTimer()

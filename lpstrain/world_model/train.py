@@ -36,7 +36,7 @@ from lpstrain.data import pretrain_entries, target_entry, target_split
 from lpstrain.distributed import barrier, data_parallel, finish, init_distributed, local_device, mean_over_ranks
 from lpstrain.metrics import StepTimer, announce, header, progress
 from lpstrain.runs import Run, find_checkpoint, load_weights, resolve_device, seed_everything
-from lpstrain.training import Checkpoints, Stream, autocast, checkpoint_meta, step_loader, step_seed, uses_bf16
+from lpstrain.training import Checkpoints, Stream, autocast, checkpoint_meta, precision, step_loader, step_seed
 from lpstrain.world_model.config import TrainLoopConfig
 from lpstrain.world_model.model import CORE_MODULES, WorldModel, config_from_meta, resize_flow, resize_images, world_model_meta
 
@@ -143,22 +143,13 @@ def pretrain_data(cfg) -> StageData:
     return StageData(window, prepare, action_dim, stats, meta)
 
 
-def wm_cameras(cfg) -> list[str]:
-    """The cameras of the finetuned world model: ``data.camera``, then ``data.extra_cameras``."""
-    cams = [cfg.data.camera, *cfg.data.extra_cameras]
-    if len(set(cams)) != len(cams):
-        raise LpsError(f"data.extra_cameras {cfg.data.extra_cameras} repeats a camera of the world model "
-                       f"(data.camera is {cfg.data.camera!r})")
-    return cams
-
-
 def finetune_data(cfg) -> StageData:
-    """The target dataset's training episodes (every camera of :func:`wm_cameras`) with
+    """The target dataset's training episodes (every camera of ``data.world_model_cameras()``) with
     normalized robot actions."""
     ds, train, held = target_split(cfg)
     if ds.spec.action_space is None:
         raise LpsError(f"dataset {ds.name!r} has no actions: finetuning needs the robot's actions")
-    cams = wm_cameras(cfg)
+    cams = cfg.data.world_model_cameras()
     for cam, key in zip(cams, ["data.camera"] + [f"data.extra_cameras[{i}]" for i in range(len(cams) - 1)]):
         if cam not in ds.spec.cameras:
             raise LpsError(f"dataset {ds.name!r} has no camera {cam!r} (cameras: {', '.join(ds.spec.cameras)}); set {key}")
@@ -211,7 +202,7 @@ def run_finetune(cfg) -> Path:
         init = ckpt
         data.meta["pretrained"] = str(ckpt)
     seed_everything(cfg.seed)
-    model = WorldModel(wm_cfg, data.action_dim, wm_cameras(cfg), use_flow=False)
+    model = WorldModel(wm_cfg, data.action_dim, cfg.data.world_model_cameras(), use_flow=False)
     return train_loop(cfg, "finetune", cfg.finetune, model, data, init=init)
 
 
@@ -245,8 +236,7 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
 
     n_params = sum(p.numel() for p in model.parameters())
     announce(header(stage, n_params, device, dist.world_size, data.dataset.entries, start_step, tc.steps, tc.batch_size,
-                    extra=f"action {data.meta['action_source']} | "
-                          f"{'bfloat16 autocast' if uses_bf16(device, tc.amp) else 'float32'}"), dist.is_main)
+                    extra=f"action {data.meta['action_source']} | {precision(device, tc.amp)}"), dist.is_main)
     bar = progress(stage, tc.steps, start_step, dist.is_main)
     step = start_step
     timer = StepTimer()
