@@ -48,6 +48,7 @@ from lpstrain.world_model.model import WorldModel  # noqa: E402
 ACTION_DIM = 7
 GRID_MANIFEST = ROOT / "manifests" / "lift_sim_cpu.yaml"
 SIZES = ("tiny", "small", "paper", "grid")
+CAMERA_KEY = "image_agentview"  # our batch's frames (image_<camera>; the model's one camera)
 
 
 def size_of(name: str, batch: int, seq: int) -> tuple[WorldModelConfig, int, int]:
@@ -77,6 +78,9 @@ def load_reference(path: Path):
     sys.path.insert(0, str(path))
     import models  # noqa: F401
 
+    # its metrics go to numpy through this helper, which numpy's lack of bfloat16 breaks under
+    # CPU autocast (--reference-bf16); casting the logged scalars to float32 changes no math
+    models.to_np = lambda x: x.detach().float().cpu().numpy()
     return sys.modules["models"]
 
 
@@ -112,7 +116,7 @@ def make_batch(B: int, T: int, S: int, seed: int = 0) -> dict[str, np.ndarray]:
     is_first = np.zeros((B, T), bool)
     is_first[:, 0] = True
     return {
-        "image_agentview": img,
+        CAMERA_KEY: img,
         "action": rng.uniform(-1, 1, (B, T, ACTION_DIM)).astype(np.float32),
         "reward": (rng.random((B, T)) < 0.05).astype(np.float32),
         "is_first": is_first,
@@ -196,9 +200,12 @@ def profile_step(cfg: WorldModelConfig, batch: dict[str, torch.Tensor], steps: i
     return out
 
 
-def measure_training(cfg, batch, np_batch, ref, steps: int, clock, bf16: bool = True) -> dict:
+def measure_training(cfg, batch, np_batch, ref, steps: int, clock, bf16: bool = True, ref_bf16=None) -> dict:
     """Interleave ours (float32), ours (bf16 autocast; a second copy from the same seed) and the
-    reference step by step, each training on the same fixed batch."""
+    reference step by step, each training on the same fixed batch (the reference reads the
+    frames under its own key, ``image``). ``ref_bf16``: a second reference model, run under the
+    same CPU bf16 autocast as ours (its own ``precision`` option autocasts on CUDA only)."""
+    ref_batch = {("image" if k == CAMERA_KEY else k): v for k, v in np_batch.items()}
     models = {}
     for name in ("fp32", "bf16") if bf16 else ("fp32",):
         torch.manual_seed(0)
@@ -211,14 +218,23 @@ def measure_training(cfg, batch, np_batch, ref, steps: int, clock, bf16: bool = 
             m = train_step(model, opt, batch)
         return {k: round(float(v), 3) for k, v in m.items()}
 
-    def ref_step():
-        _, _, m = ref._train(np_batch)
+    def ref_step(model, amp: bool):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=amp):
+            _, _, m = model._train(ref_batch)
         keep = ("model_loss", "image_loss", "reward_loss", "cont_loss", "dyn_loss", "rep_loss", "kl")
-        return {k: round(float(np.asarray(m[k])), 3) for k in keep if k in m}
+        return {k: round(float(np.asarray(m[k], dtype=np.float32)), 3) for k in keep if k in m}
 
     runs = {f"ours_{name}": (lambda name=name: our_step(name)) for name in models}
     if ref is not None:
-        runs["reference"] = ref_step
+        runs["reference"] = lambda: ref_step(ref, False)
+    ref_bf16_error = None
+    if ref_bf16 is not None:
+        try:  # whether it trains under the autocast at all
+            ref_step(ref_bf16, True)
+            runs["reference_bf16"] = lambda: ref_step(ref_bf16, True)
+        except Exception as e:  # recorded, not raised: the result of the question
+            ref_bf16_error = f"{type(e).__name__}: {str(e).splitlines()[0]}"
+            ref_bf16 = None
     times = {k: [] for k in runs}
     losses = {k: [] for k in runs}
     for _ in range(steps + 1):
@@ -231,6 +247,10 @@ def measure_training(cfg, batch, np_batch, ref, steps: int, clock, bf16: bool = 
         out["ratio_fp32"] = out["step_s_ours_fp32"] / out["step_s_reference"]
         if bf16:
             out["ratio_bf16"] = out["step_s_ours_bf16"] / out["step_s_reference"]
+    if ref_bf16 is not None and bf16:
+        out["ratio_bf16_both"] = out["step_s_ours_bf16"] / out["step_s_reference_bf16"]
+    if ref_bf16_error:
+        out["reference_bf16_error"] = ref_bf16_error
     out["losses_first_last"] = {k: [v[0], v[-1]] for k, v in losses.items()}
     return out
 
@@ -251,6 +271,9 @@ def main() -> None:
     ap.add_argument("--profile", action="store_true", help="Also report where one step of ours goes (see above).")
     ap.add_argument("--no-train", action="store_true", help="Measure imagination only.")
     ap.add_argument("--reference", default=None, help="NM512/dreamerv3-torch checkout or git directory.")
+    ap.add_argument("--reference-bf16", action="store_true",
+                    help="Also time the reference under CPU bf16 autocast, as ours trains (ratio_bf16_both); "
+                         "if it cannot train under it, the error is recorded (reference_bf16_error).")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "wm_speed.json"), help="JSON results file.")
     args = ap.parse_args()
 
@@ -282,7 +305,8 @@ def main() -> None:
         if not args.no_train:
             for mode, threads, clock in modes:
                 torch.set_num_threads(threads)
-                row[mode] = measure_training(cfg, batch, np_batch, ref, args.steps, clock, not args.no_bf16)
+                ref_bf16 = reference_model(models, ref_path, cfg) if models and args.reference_bf16 else None
+                row[mode] = measure_training(cfg, batch, np_batch, ref, args.steps, clock, not args.no_bf16, ref_bf16)
         # imagination: B plans x horizon steps from a start state, no gradients, float32
         for mode, threads, clock in modes:
             torch.set_num_threads(threads)

@@ -4,7 +4,8 @@
 # flow) that sees the wrist camera beside it from finetuning on (data.extra_cameras: what
 # pretraining on third-person video of other robots or people allows), all 64 px, all steering
 # the same 30-demo policy of lift_sim_cpu.yaml (training seed 0, its checkpoint chosen on dev),
-# on 50 dev episodes at the Lift horizon. The wrist camera was first chosen on the retired
+# on 50 dev episodes at the Lift horizon; and one of the agentview image's workspace alone
+# (world_model.crop). The wrist camera was first chosen on the retired
 # evaluation seeds; this grid is the dev-episode evidence.
 #
 #   lps experiment manifests/lift_sim_cpu_camera.yaml
@@ -109,3 +110,12 @@ grid:
           "stage_dirs.policy=runs/lift_sim_cpu_30/policy"]
     methods: [lps]
     names: {lps: "LPS-sim*, agentview + wrist cameras"}
+  # the workspace of the agentview image (rows 8-59, columns 17-67 of the stored 84 px: the
+  # cube, the gripper over it and the lift) at the world model's 64 px, 1.7x the cube's pixels
+  # of the whole image resized; pretrained on the other robots' flow of the same box
+  - label: "30 demos"
+    set: ["name=lift_sim_cpu_camera_agentview_crop", "data.target_episodes=30", "data.camera=agentview",
+          "world_model.crop.agentview=[0.1,0.2,0.6,0.6]",
+          "stage_dirs.pretrain=runs/lift_sim_cpu_camera_agentview_crop/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_30/policy"]
+    methods: [lps]
+    names: {lps: "LPS-sim*, agentview workspace crop"}

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
-from lpstrain.ranges import fraction, non_negative, path_text, positive
+from lpstrain.ranges import FieldError, fraction, non_negative, path_text, positive
 
 
 @dataclass
@@ -43,12 +43,29 @@ class WorldModelConfig:
     action_dim: int = 0
     """``|A|``, the width of the action input. 0: the target dataset's action dimension (the
     flow encoder then produces as many numbers as the target robot has action dimensions)."""
+    crop: dict[str, tuple[float, float, float, float]] = field(default_factory=dict)
+    """Per camera, the part of its image the world model sees: ``[top, left, height, width]``
+    as fractions of the stored image (e.g. ``{agentview: [0.0, 0.2, 0.6, 0.6]}``, the workspace
+    of a third-person camera), cut out before the resize to ``image_size`` so that the model's
+    pixels go to it; that camera's pretraining flow is cut alike. A camera not named is seen
+    whole. Every stage that feeds the model (value training, steering, evaluation, open-loop
+    prediction) gets the crop from the model itself."""
 
     def __post_init__(self) -> None:
         positive(self, "image_size", "deter", "hidden", "stoch", "classes", "cnn_depth", "mlp_units", "flow_depth",
                  "reward_bins")
         non_negative(self, "mlp_layers", "free_bits", "kl_dyn", "kl_rep", "action_dim")
         fraction(self, "unimix", one=False)
+        for camera, box in self.crop.items():
+            check_crop(box, f"crop.{camera}")
+
+
+def check_crop(box, name: str) -> None:
+    """A crop box ``[top, left, height, width]`` lies inside the image and is not empty."""
+    top, left, height, width = box
+    if min(top, left) < 0 or height <= 0 or width <= 0 or top + height > 1 + 1e-9 or left + width > 1 + 1e-9:
+        raise FieldError(name, f"must be [top, left, height, width] fractions inside the image (top, left >= 0, "
+                               f"height, width > 0, top + height <= 1, left + width <= 1), got {list(box)}")
 
 
 @dataclass

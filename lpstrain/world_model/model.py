@@ -14,7 +14,7 @@ This is the API the other stages (value training, steering, evaluation) call::
 Conventions
 -----------
 * Images: a dict ``{camera: uint8 (..., H, W, 3)}`` holding every camera of ``wm.cameras``, of
-  any size (resized to ``image_size`` inside). ``wm.camera`` (the first) is the one the model
+  any size (cropped to ``world_model.crop`` and resized to ``image_size`` inside: :meth:`WorldModel.view`). ``wm.camera`` (the first) is the one the model
   was pretrained on, whose flow is the pretraining action; each further camera (finetuning
   only, ``data.extra_cameras``) has its own encoder, whose embedding is added to the first's
   through a gate that starts at 0 (so finetuning starts from the pretrained model), and its own
@@ -55,6 +55,18 @@ def to_float_images(images: Tensor, size: int) -> Tensor:
     if x.shape[-1] != size or x.shape[-2] != size:
         x = F.interpolate(x, size=(size, size), mode="bilinear", antialias=True, align_corners=False)
     return x.contiguous(memory_format=torch.channels_last)
+
+
+def crop(x: Tensor, box: Sequence[float] | None) -> Tensor:
+    """(..., H, W, C) -> the box ``[top, left, height, width]`` (fractions of H and W, rounded to
+    whole pixels, at least one) of every frame, a view; ``None``: ``x`` itself."""
+    if box is None:
+        return x
+    H, W = x.shape[-3], x.shape[-2]
+    top, left, height, width = box
+    r0, c0 = min(round(top * H), H - 1), min(round(left * W), W - 1)
+    r1, c1 = max(r0 + 1, min(round((top + height) * H), H)), max(c0 + 1, min(round((left + width) * W), W))
+    return x[..., r0:r1, c0:c1, :]
 
 
 def resize_flow(flow: Tensor, size: int) -> Tensor:
@@ -176,11 +188,16 @@ class WorldModel(nn.Module):
                 embed = embed + ex.gates[k] * enc(x - 0.5)
         return embed
 
+    def view(self, images: Tensor, camera: str) -> Tensor:
+        """uint8 (N, H, W, 3) of ``camera`` -> the float frames (N, 3, S, S) in [0, 1] the model
+        sees: its crop (``world_model.crop``), resized to ``image_size``."""
+        return to_float_images(crop(images, self.cfg.crop.get(camera)), self.image_size)
+
     def embed(self, images: Mapping[str, Tensor]) -> Tensor:
         """{camera: uint8 (..., H, W, 3)} -> image embeddings (..., E)."""
         frames = self.camera_images(images)
         lead = frames[0].shape[:-3]
-        flat = [to_float_images(f.reshape(-1, *f.shape[-3:]), self.image_size) for f in frames]
+        flat = [self.view(f.reshape(-1, *f.shape[-3:]), c) for c, f in zip(self.cameras, frames)]
         return self._fuse(flat).reshape(*lead, -1)
 
     def initial(self, batch_size: int) -> State:
@@ -244,11 +261,13 @@ class WorldModel(nn.Module):
         return torch.sigmoid(self.cont_head(feature).squeeze(-1).float())
 
     def flow_action(self, flow: Tensor) -> Tensor:
-        """Flow (..., H, W, 2) pixels -> pretraining actions (..., action_dim) in (-1, 1)."""
+        """Flow (..., H, W, 2) pixels of the first camera -> pretraining actions (..., action_dim)
+        in (-1, 1); the flow is cropped like that camera's images."""
         if self.flow_encoder is None:
             raise RuntimeError("this world model has no flow encoder (it was finetuned on robot actions)")
         lead = flow.shape[:-3]
-        return self.flow_encoder(flow.reshape(-1, *flow.shape[-3:])).reshape(*lead, self.action_dim)
+        flow = crop(flow.reshape(-1, *flow.shape[-3:]), self.cfg.crop.get(self.camera))
+        return self.flow_encoder(flow).reshape(*lead, self.action_dim)
 
     # ------------------------------------------------------------------ training
     def forward(self, batch: dict[str, Tensor]) -> tuple[Tensor, dict[str, Tensor]]:
@@ -268,7 +287,7 @@ class WorldModel(nn.Module):
         is_first = batch["is_first"].bool().clone()
         is_first[:, 0] = True
         # the frames in [0, 1] once: the decoders' targets, and (centred) the encoders' inputs
-        targets = [to_float_images(x.reshape(B * T, *x.shape[2:]), self.image_size) for x in images]
+        targets = [self.view(x.reshape(B * T, *x.shape[2:]), c) for c, x in zip(self.cameras, images)]
         embed = self._fuse(targets).reshape(B, T, -1)
         post, prior = self.rssm.observe(embed, self.shift_actions(actions), is_first)
         feat = self.feature(post)  # (B, T, F)

@@ -32,7 +32,7 @@ from lpstrain.config import ExperimentConfig
 from lpstrain.data import target_split
 from lpstrain.training import load_checkpoint
 from lpstrain.typed_config import from_dict
-from lpstrain.world_model.model import WorldModel, to_float_images
+from lpstrain.world_model.model import WorldModel
 
 
 @torch.no_grad()
@@ -56,9 +56,9 @@ def open_loop(wm: WorldModel, images: dict[str, torch.Tensor], actions: torch.Te
     feat_p = wm.feature({k: v[:, context:] for k, v in post.items()})
     pred = wm.decode(feat_i).clamp(0, 1).float()
     images = images[wm.camera]
-    real = to_float_images(images[:, context:].reshape(-1, *images.shape[2:]), wm.image_size)
+    real = wm.view(images[:, context:].reshape(-1, *images.shape[2:]), wm.camera)
     real = real.permute(0, 2, 3, 1).reshape(B, horizon, wm.image_size, wm.image_size, 3)
-    ctx = to_float_images(images[:, :context].reshape(-1, *images.shape[2:]), wm.image_size)
+    ctx = wm.view(images[:, :context].reshape(-1, *images.shape[2:]), wm.camera)
     ctx = ctx.permute(0, 2, 3, 1).reshape(B, context, wm.image_size, wm.image_size, 3)
     return {
         "pred": pred,

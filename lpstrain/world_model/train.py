@@ -199,6 +199,9 @@ def run_finetune(cfg) -> Path:
             )
         if meta["camera"] != cfg.data.camera:
             raise LpsError(f"{ckpt}: pretrained on camera {meta['camera']!r}, data.camera is {cfg.data.camera!r}")
+        if wm_cfg.crop != cfg.world_model.crop:
+            raise LpsError(f"{ckpt}: pretrained with world_model.crop {wm_cfg.crop or {}}, the manifest sets "
+                           f"{cfg.world_model.crop or {}}: the finetuned model sees what the pretrained one saw")
         init = ckpt
         data.meta["pretrained"] = str(ckpt)
     seed_everything(cfg.seed)
@@ -230,7 +233,7 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
     meta = world_model_meta(model, stage, **data.meta)
     net = data_parallel(model, device, dist)
     loader = step_loader(data.dataset, tc.batch_size, tc.steps, start_step, cfg.seed, dist, f"{stage}.batch_size",
-                         cfg.data.num_workers, collate_fn=window_collate(data.dataset, model.image_size))
+                         cfg.data.num_workers, collate_fn=window_collate(data.dataset, model))
     ckpts = Checkpoints(run, modules, {"world_model": opt}, start=start_step, total=tc.steps, every=tc.ckpt_every,
                         keep_last=tc.keep_checkpoints, config=cfg.to_dict(), stats=data.stats, meta=meta)
 
@@ -271,8 +274,8 @@ def train_loop(cfg, stage: str, tc: TrainLoopConfig, model: WorldModel, data: St
 
 
 class ResizeCollate:
-    """Collate windows of datasets with different image sizes: frames are resized to the world
-    model's size per window first (flow vectors rescaled), then stacked."""
+    """Collate windows of datasets with different image sizes: frames are resized to one
+    ``size`` per window first (flow vectors rescaled), then stacked."""
 
     def __init__(self, size: int):
         self.size = size
@@ -287,11 +290,14 @@ class ResizeCollate:
         return collate(items)
 
 
-def window_collate(dataset: WindowDataset, size: int) -> Callable[[list[dict[str, Any]]], dict[str, Any]]:
+def window_collate(dataset: WindowDataset, model: WorldModel) -> Callable[[list[dict[str, Any]]], dict[str, Any]]:
     """How a batch of ``dataset``'s windows is stacked: mixtures of several image sizes are
-    resized to the world model's ``size`` while collating."""
+    resized while collating, to the world model's size, or (when it crops: ``world_model.crop``)
+    to the largest stored side, so that its crop keeps the stored resolution."""
     sizes = {tuple(spec.image_size) for spec in dataset.specs}
-    return ResizeCollate(size) if len(sizes) > 1 else collate
+    if len(sizes) == 1:
+        return collate
+    return ResizeCollate(max(max(s) for s in sizes) if model.cfg.crop else model.image_size)
 
 
 def _adam(model: torch.nn.Module, tc: TrainLoopConfig, device: torch.device) -> torch.optim.Optimizer:

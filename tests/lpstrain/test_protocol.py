@@ -487,6 +487,9 @@ def test_camera_choice_grid_is_on_dev_and_reuses_the_table_runs():
     wrist = next(r.cfg for r in runs if r.cfg.data.camera == "robot0_eye_in_hand")
     assert [wrist.run_dir(s) for s in ("pretrain", "finetune", "value")] == [ref.run_dir(s) for s in ("pretrain", "finetune", "value")]
     assert wrist.world_model == ref.world_model and wrist.value == ref.value
+    crops = [r.cfg for r in runs if r.cfg.world_model.crop]
+    assert [c.world_model.crop for c in crops] == [{"agentview": (0.1, 0.2, 0.6, 0.6)}]
+    assert crops[0].run_dir("pretrain") not in {r.cfg.run_dir("pretrain") for r in runs if not r.cfg.world_model.crop}
     cfg = load_config(ROOT / "manifests" / "lift_sim_cpu_camera.yaml")
     assert {f.camera for f in cfg.store_recipe.flow} == {"robot0_eye_in_hand", "agentview"}
 

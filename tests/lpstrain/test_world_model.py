@@ -316,3 +316,77 @@ def test_finetuning_adds_the_extra_cameras_to_a_pretrained_model(store, tmp_path
     with pytest.raises(LpsError, match="repeats a camera"):
         run_finetune(load_config(manifest, common + ["name=xcam_bad2", "data.extra_cameras=[agentview]"]))
     assert not (tmp_path / "runs" / "xcam_bad").exists() and not (tmp_path / "runs" / "xcam_bad2").exists()
+
+
+def test_a_crop_is_all_the_model_sees_of_its_camera():
+    """world_model.crop: the model embeds, reconstructs and (for the pretrained camera) reads the
+    flow of the box alone, at the stored resolution; pixels outside it change nothing; the
+    other cameras are seen whole."""
+    from lpstrain.world_model.model import crop, to_float_images
+
+    box = (0.25, 0.5, 0.5, 0.5)  # rows 12-36, columns 24-48 of a 48 px image
+    cfg = WorldModelConfig(**{**PRESETS["tiny"]["world_model"], "crop": {"agentview": box}})
+    torch.manual_seed(0)
+    wm = WorldModel(cfg, 7, ["agentview", "robot0_eye_in_hand"], use_flow=True)
+    g = torch.Generator().manual_seed(0)
+    img = torch.randint(0, 255, (3, 48, 48, 3), generator=g, dtype=torch.uint8)
+    assert crop(img, box).shape == (3, 24, 24, 3) and torch.equal(crop(img, box), img[:, 12:36, 24:48])
+    assert crop(img, None) is img
+    # the box is resized from its own 24 stored pixels, not from a resized whole image
+    torch.testing.assert_close(wm.view(img, "agentview"), to_float_images(img[:, 12:36, 24:48], 32))
+    torch.testing.assert_close(wm.view(img, "robot0_eye_in_hand"), to_float_images(img, 32))
+
+    outside = img.clone()
+    outside[:, :12] = 0
+    outside[:, :, :24] = 255
+    wrist = torch.randint(0, 255, (3, 48, 48, 3), generator=g, dtype=torch.uint8)
+    with torch.no_grad():
+        e1 = wm.embed({"agentview": img, "robot0_eye_in_hand": wrist})
+        e2 = wm.embed({"agentview": outside, "robot0_eye_in_hand": wrist})
+        torch.testing.assert_close(e1, e2)
+        flow = torch.randn(3, 48, 48, 2, generator=g)
+        other = flow.clone()
+        other[:, 40:] = 9.0
+        torch.testing.assert_close(wm.flow_action(flow), wm.flow_action(other))
+        assert not torch.allclose(wm.flow_action(flow), wm.flow_action(flow.flip(1)))
+
+    # training: the image loss is against the box (every pixel outside it can change freely)
+    b = fake_batch(H=48, flow=True)
+    b["image_robot0_eye_in_hand"] = b["image_agentview"].flip(-2).contiguous()
+    torch.manual_seed(3)
+    loss1, m1 = wm(b)
+    b2 = dict(b, image_agentview=b["image_agentview"].clone())
+    b2["image_agentview"][:, :, 40:] = 0
+    torch.manual_seed(3)
+    loss2, m2 = wm(b2)
+    torch.testing.assert_close(m1["image_agentview"], m2["image_agentview"])
+
+    with pytest.raises(LpsError, match=r"crop\.agentview.*inside the image"):
+        from_dict_crop = {"world_model": {"crop": {"agentview": [0.5, 0.0, 0.6, 0.5]}}}
+        from lpstrain.typed_config import from_dict
+        from lpstrain.config import ExperimentConfig
+
+        from_dict(ExperimentConfig, from_dict_crop, "manifest.yaml")
+    with pytest.raises(LpsError, match=r"crop\.agentview.*expected 4 values"):
+        from_dict(ExperimentConfig, {"world_model": {"crop": {"agentview": [0.5, 0.0]}}}, "manifest.yaml")
+
+
+def test_finetuning_keeps_the_pretrained_crop(store, tmp_path):
+    """A crop pretrains and finetunes end to end (the store's 24-32 px images, its flow), is
+    recorded in the checkpoint, and finetuning with another crop than the pretrained one's is
+    an error before anything is written."""
+    manifest = write_manifest(tmp_path, store, "crop")
+    crop_set = ["world_model.crop.agentview=[0.0,0.25,0.75,0.5]"]
+    pre = run_pretrain(load_config(manifest, crop_set + ["pretrain.steps=2"]))
+    ft = run_finetune(load_config(manifest, crop_set + ["finetune.steps=2"]))
+    loaded = load_checkpoint(ft, "world_model")
+    assert loaded.model.cfg.crop == {"agentview": (0.0, 0.25, 0.75, 0.5)}
+    assert loaded.meta["world_model"]["crop"] == {"agentview": [0.0, 0.25, 0.75, 0.5]}
+    assert load_checkpoint(pre, "world_model").model.cfg.crop == loaded.model.cfg.crop
+    from lpstrain.world_model.predict import predict_from_run
+
+    rep = predict_from_run(ft, tmp_path / "pred", horizon=8)
+    assert len(rep["mse_per_step"]) == 8 and all(v == v for v in rep["mse_per_step"])
+    with pytest.raises(LpsError, match="world_model.crop"):
+        run_finetune(load_config(manifest, ["name=crop_other", f"finetune.pretrained_run={pre}", "finetune.steps=2"]))
+    assert not (tmp_path / "runs" / "crop_other").exists()
