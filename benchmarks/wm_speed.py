@@ -227,20 +227,23 @@ def measure_training(cfg, batch, np_batch, ref, steps: int, clock, bf16: bool = 
     runs = {f"ours_{name}": (lambda name=name: our_step(name)) for name in models}
     if ref is not None:
         runs["reference"] = lambda: ref_step(ref, False)
-    ref_bf16_error = None
     if ref_bf16 is not None:
-        try:  # whether it trains under the autocast at all
-            ref_step(ref_bf16, True)
-            runs["reference_bf16"] = lambda: ref_step(ref_bf16, True)
-        except Exception as e:  # recorded, not raised: the result of the question
-            ref_bf16_error = f"{type(e).__name__}: {str(e).splitlines()[0]}"
-            ref_bf16 = None
+        runs["reference_bf16"] = lambda: ref_step(ref_bf16, True)
+    ref_bf16_error = None
     times = {k: [] for k in runs}
     losses = {k: [] for k in runs}
-    for _ in range(steps + 1):
-        for name, fn in runs.items():
+    for i in range(steps + 1):
+        for name, fn in list(runs.items()):
             t = clock()
-            losses[name].append(fn())
+            try:
+                losses[name].append(fn())
+            except Exception as e:  # the reference under bf16: recorded, not raised (the answer)
+                if name != "reference_bf16":
+                    raise
+                ref_bf16_error = f"step {i + 1}: {type(e).__name__}: {str(e).splitlines()[0]}"
+                del runs[name], times[name], losses[name]
+                ref_bf16 = None
+                continue
             times[name].append(clock() - t)
     out = {f"step_s_{k}": _median_after_warmup(v) for k, v in times.items()}
     if ref is not None:
