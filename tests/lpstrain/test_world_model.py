@@ -113,6 +113,30 @@ def test_losses_finite_and_decrease_on_a_fixed_batch(use_flow):
         assert wm.flow_encoder.out.weight.grad is not None and wm.flow_encoder.out.weight.grad.abs().sum() > 0
 
 
+def test_bfloat16_autocast_keeps_the_loss_curve_on_a_fixed_batch():
+    """pretrain.amp / finetune.amp on a CPU with native bfloat16 (lpstrain.training.autocast):
+    25 Adam steps on one batch under bfloat16 autocast follow the float32 curve, forced here
+    whatever this CPU has (autocast runs bfloat16 without native kernels too, only slower)."""
+    curves = {}
+    for name in ("float32", "bfloat16"):
+        wm = tiny_model(use_flow=True)
+        batch = fake_batch(flow=True)
+        opt = torch.optim.Adam(wm.parameters(), lr=1e-3)
+        curve = []
+        for step in range(25):
+            torch.manual_seed(step)  # the same latent samples on both sides
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=name == "bfloat16"):
+                loss, m = wm(batch)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            curve.append(float(m["loss"]))
+        curves[name] = curve
+    f32, bf16 = torch.tensor(curves["float32"]), torch.tensor(curves["bfloat16"])
+    assert f32[-1] < 0.7 * f32[0] and bf16[-1] < 0.7 * bf16[0]
+    torch.testing.assert_close(bf16, f32, rtol=0.02, atol=0.0)  # the same curve, to bfloat16's precision
+
+
 def test_pretrain_finetune_transfer(store, tmp_path):
     manifest = write_manifest(tmp_path, store, "xfer")
     cfg = load_config(manifest, ["pretrain.keep_checkpoints=1"])
