@@ -50,6 +50,53 @@ def world_model_scores(steer: Steering, plans: np.ndarray, expert: np.ndarray) -
     return {"similarity": sim.numpy(), "reward": reward.numpy()}
 
 
+def diagnose(policy_dir, wm_dir, value_dir, store, dataset: str = "Lift_Panda", episodes: int = 30, decisions: int = 12,
+             plans: int = 16, horizon: int = 8, seed: int = 0) -> dict:
+    """The diagnosis of one (policy, finetuned world model, value) on ``dataset``'s demos: per
+    scorer (the value, and the two scores of :func:`world_model_scores`), the mean over
+    decisions of the chosen plan's distance from the demo over the average plan's, and of the
+    correlation of score with that distance; the signed bias of the value's choice."""
+    policy = load_checkpoint(policy_dir, "policy").model
+    loaded_wm = load_checkpoint(wm_dir, "world_model")
+    loaded_value = load_checkpoint(value_dir, "value")
+    wm = loaded_wm.model
+    context = loaded_value.meta.get("context", 4)
+    steer = Steering(wm, loaded_wm.normalizer, policy, loaded_value.model, num_plans=plans, horizon=horizon, context=context,
+                     generator=torch.Generator().manual_seed(seed))
+    rng = np.random.default_rng(seed)
+    rows, chosen_dev, expert_dev = [], [], []
+    with Store.open(store) as s:
+        ds = s[dataset]
+        for e in rng.choice(episodes, min(decisions, episodes), replace=False):
+            a, b = ds.episode_bounds(int(e))
+            for t in range(a + context, b - 2 * horizon, 15):
+                frames = {c: ds.array(f"image_{c}")[t - context + 1 : t + 1] for c in wm.cameras}
+                acts = ds.array("action")[t - context : t]
+                steer.reset()
+                for i in range(context):
+                    steer.observe({c: f[i] for c, f in frames.items()}, None if i == 0 else acts[i])
+                obs = {f"image_{c}": ds.array(f"image_{c}")[t - policy.obs_horizon + 1 : t + 1] for c in policy.cameras}
+                if policy.uses_proprio:
+                    obs["proprio"] = ds.array("proprio")[t - policy.obs_horizon + 1 : t + 1]
+                d = steer.plan(obs)
+                expert = ds.array("action")[t : t + horizon]
+                scorers = {"value": d.scores, **world_model_scores(steer, d.plans, expert)}
+                dist = np.abs(d.plans - expert[None]).mean((1, 2))
+                row = {}
+                for name, score in scorers.items():
+                    best = int(np.argmax(score))
+                    row[f"{name}/chosen_distance_over_mean"] = float(dist[best] / dist.mean())
+                    row[f"{name}/corr_score_distance"] = float(np.corrcoef(score, dist)[0, 1])
+                rows.append(row)
+                chosen_dev.append((d.plans[d.best] - d.plans.mean(0)).mean(0))
+                expert_dev.append((expert - d.plans.mean(0)).mean(0))
+    summary = {k: round(float(np.nanmean([r[k] for r in rows])), 4) for k in rows[0]}
+    return {"policy": str(policy_dir), "world_model": str(wm_dir), "value": str(value_dir), "decisions": len(rows),
+            "plans": plans, "horizon": horizon, "context": context, "mean": summary,
+            "chosen_minus_mean_plan": np.round(np.mean(chosen_dev, 0), 4).tolist(),
+            "expert_minus_mean_plan": np.round(np.mean(expert_dev, 0), 4).tolist()}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", help="experiment run directory with policy/, finetune/ and value/")
@@ -68,47 +115,9 @@ def main() -> None:
     torch.set_num_threads(1)
     run = Path(args.run)
     sub = f"seed{args.train_seed}" if args.train_seed is not None else ""
-    args.policy = args.policy or run / "policy" / sub
-    args.value = args.value or run / "value" / sub
-    policy = load_checkpoint(args.policy, "policy").model
-    loaded_wm = load_checkpoint(run / "finetune" / sub, "world_model")
-    loaded_value = load_checkpoint(args.value, "value")
-    wm = loaded_wm.model
-    context = loaded_value.meta.get("context", 4)
-    steer = Steering(wm, loaded_wm.normalizer, policy, loaded_value.model, num_plans=args.plans, horizon=args.horizon, context=context,
-                     generator=torch.Generator().manual_seed(args.seed))
-    rng = np.random.default_rng(args.seed)
-    rows, chosen_dev, expert_dev = [], [], []
-    with Store.open(args.store) as s:
-        ds = s[args.dataset]
-        for e in rng.choice(args.episodes, min(args.decisions, args.episodes), replace=False):
-            a, b = ds.episode_bounds(int(e))
-            for t in range(a + context, b - 2 * args.horizon, 15):
-                frames = {c: ds.array(f"image_{c}")[t - context + 1 : t + 1] for c in wm.cameras}
-                acts = ds.array("action")[t - context : t]
-                steer.reset()
-                for i in range(context):
-                    steer.observe({c: f[i] for c, f in frames.items()}, None if i == 0 else acts[i])
-                obs = {f"image_{c}": ds.array(f"image_{c}")[t - policy.obs_horizon + 1 : t + 1] for c in policy.cameras}
-                if policy.uses_proprio:
-                    obs["proprio"] = ds.array("proprio")[t - policy.obs_horizon + 1 : t + 1]
-                d = steer.plan(obs)
-                expert = ds.array("action")[t : t + args.horizon]
-                scorers = {"value": d.scores, **world_model_scores(steer, d.plans, expert)}
-                dist = np.abs(d.plans - expert[None]).mean((1, 2))
-                row = {}
-                for name, score in scorers.items():
-                    best = int(np.argmax(score))
-                    row[f"{name}/chosen_distance_over_mean"] = float(dist[best] / dist.mean())
-                    row[f"{name}/corr_score_distance"] = float(np.corrcoef(score, dist)[0, 1])
-                rows.append(row)
-                chosen_dev.append((d.plans[d.best] - d.plans.mean(0)).mean(0))
-                expert_dev.append((expert - d.plans.mean(0)).mean(0))
-    summary = {k: round(float(np.nanmean([r[k] for r in rows])), 4) for k in rows[0]}
-    res = {"run": str(run), "train_seed": args.train_seed, "policy": str(args.policy), "value": str(args.value),
-           "decisions": len(rows), "plans": args.plans, "horizon": args.horizon, "context": context, "mean": summary,
-           "chosen_minus_mean_plan": np.round(np.mean(chosen_dev, 0), 4).tolist(),
-           "expert_minus_mean_plan": np.round(np.mean(expert_dev, 0), 4).tolist()}
+    res = {"run": str(run), "train_seed": args.train_seed,
+           **diagnose(args.policy or run / "policy" / sub, run / "finetune" / sub, args.value or run / "value" / sub,
+                      args.store, args.dataset, args.episodes, args.decisions, args.plans, args.horizon, args.seed)}
     print(json.dumps(res, indent=2))
     if args.out:
         Path(args.out).write_text(json.dumps(res, indent=2))
