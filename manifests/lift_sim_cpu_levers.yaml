@@ -6,7 +6,9 @@
 #
 # - the penalty's scale (value.penalty_scale 10): the value learns more from the gap between the
 #   expert's and the policy's imagined states (the 30-demo rows, first: they train a value only);
-# - fewer demos (10), where BC is far from its ceiling and there is room for steering to help.
+# - fewer demos (10, then 5), where BC is far from its ceiling and there is room for steering to
+#   help (the 10-demo policy of training seed 2 still reaches 95% of 20 dev episodes at step 6000
+#   of its selection curve, 35% at step 1000: so the 5-demo rows).
 #
 #   lps experiment manifests/lift_sim_cpu_levers.yaml
 #
@@ -18,7 +20,8 @@
 # and checkpoints: whichever runs first evaluates, the other reuses them).
 #
 # Cost on two CPU cores: the 10-demo policy (6000 steps + selection) ~21 min, its finetune and
-# two values ~8 min, dev evaluations ~15 min; with the 30-demo runs of lift_sim_cpu.yaml done.
+# two values ~8 min, dev evaluations ~15 min; the 5-demo rows about as much without the second
+# value; with the 30-demo runs of lift_sim_cpu.yaml done.
 name: lift_sim_cpu_levers
 store: data/lift_sim.zarr
 preset: small
@@ -118,3 +121,7 @@ grid:
           "stage_dirs.finetune=runs/lift_sim_cpu_10/finetune"]
     methods: [lps]
     names: {lps: "LPS-sim*, penalty x10"}
+  - label: "5 demos"
+    set: ["name=lift_sim_cpu_5", "data.target_episodes=5", "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain"]
+    methods: [bc, lps]
+    names: {lps: "LPS-sim*"}
