@@ -110,6 +110,14 @@ grid:
           "stage_dirs.policy=runs/lift_sim_cpu_30/policy"]
     methods: [lps]
     names: {lps: "LPS-sim*, agentview + wrist cameras"}
+  # the same, the wrist camera's gate at its own learning rate (finetune.gate_lr): at the stage's
+  # 3e-4 the gate above reached only -0.13 in 2000 steps
+  - label: "30 demos"
+    set: ["name=lift_sim_cpu_camera_both_gate", "data.target_episodes=30", "data.camera=agentview",
+          "data.extra_cameras=[robot0_eye_in_hand]", "finetune.gate_lr=0.01",
+          "stage_dirs.pretrain=runs/lift_sim_cpu_camera_agentview/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_30/policy"]
+    methods: [lps]
+    names: {lps: "LPS-sim*, agentview + wrist cameras, gate lr 1e-2"}
   # the workspace of the agentview image (rows 8-59, columns 17-67 of the stored 84 px: the
   # cube, the gripper over it and the lift) at the world model's 64 px, 1.7x the cube's pixels
   # of the whole image resized; pretrained on the other robots' flow of the same box

@@ -121,10 +121,16 @@ class FinetuneConfig(TrainLoopConfig):
     action_norm: Literal["minmax", "quantile", "meanstd"] = "minmax"
     """How robot actions are normalized into the action slots (the target dataset's stats; also
     each dataset's own stats for ``pretrain.action_source=eef``)."""
+    gate_lr: float | None = None
+    """Adam learning rate of the gates of ``data.extra_cameras`` (one number per camera, starting
+    at 0); None: ``lr``. Adam moves a parameter by about its learning rate per step, so at
+    ``lr`` 3e-4 a gate can open by at most 0.6 in 2000 steps (the agentview + wrist model of
+    lift_sim_cpu_camera.yaml reached -0.13: the wrist view entered the latent at 13% scale)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
         path_text(self, "pretrained_run")
+        positive(self, "gate_lr")
 
 
 PRESETS: dict[str, dict] = {

@@ -300,7 +300,14 @@ def window_collate(dataset: WindowDataset, model: WorldModel) -> Callable[[list[
     return ResizeCollate(max(max(s) for s in sizes) if model.cfg.crop else model.image_size)
 
 
-def _adam(model: torch.nn.Module, tc: TrainLoopConfig, device: torch.device) -> torch.optim.Optimizer:
-    # the fused kernel updates each tensor in one pass (a large share of a CPU step otherwise)
-    return torch.optim.Adam(model.parameters(), lr=tc.lr, eps=tc.eps, fused=True)
+def _adam(model: WorldModel, tc: TrainLoopConfig, device: torch.device) -> torch.optim.Optimizer:
+    """Adam over every weight; the extra cameras' gates in a group of their own at
+    ``finetune.gate_lr`` when it is set. The fused kernel updates each tensor in one pass (a
+    large share of a CPU step otherwise)."""
+    gate_lr = getattr(tc, "gate_lr", None)
+    if gate_lr is None or model.extra_cameras is None:
+        return torch.optim.Adam(model.parameters(), lr=tc.lr, eps=tc.eps, fused=True)
+    gates = model.extra_cameras.gates
+    rest = [p for p in model.parameters() if p is not gates]
+    return torch.optim.Adam([{"params": rest}, {"params": [gates], "lr": gate_lr}], lr=tc.lr, eps=tc.eps, fused=True)
 

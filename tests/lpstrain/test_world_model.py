@@ -324,7 +324,15 @@ def test_finetuning_adds_the_extra_cameras_to_a_pretrained_model(store, tmp_path
     loaded = load_checkpoint(ft, "world_model")
     assert loaded.model.cameras == ("agentview", "robot0_eye_in_hand")
     assert loaded.meta["cameras"] == ["agentview", "robot0_eye_in_hand"] and loaded.meta["camera"] == "agentview"
-    assert float(loaded.model.extra_cameras.gates.detach().abs()) > 0  # trained in
+    gate = float(loaded.model.extra_cameras.gates.detach().abs())
+    assert gate > 0  # trained in
+    # finetune.gate_lr: the gate in an Adam group of its own moves by about that rate per step
+    fast = run_finetune(load_config(manifest, common + ["name=xcam_fast", "data.extra_cameras=[robot0_eye_in_hand]",
+                                                        "finetune.steps=3", "finetune.gate_lr=0.05"]))
+    fast_gate = float(load_checkpoint(fast, "world_model").model.extra_cameras.gates.detach().abs())
+    assert fast_gate > 20 * gate and fast_gate <= 3 * 0.05 * 1.01
+    with pytest.raises(LpsError, match="finetune.gate_lr"):
+        load_config(manifest, ["finetune.gate_lr=0"])
     rows = [json.loads(line) for line in (ft / "metrics.jsonl").read_text().splitlines()]
     assert all("train/image_robot0_eye_in_hand" in r for r in rows)
     # open-loop prediction of the two-camera model on the episodes it did not train on: the
