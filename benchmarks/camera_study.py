@@ -3,7 +3,8 @@ what its world model sees, the steering diagnosis of ``steering_choice.py`` (the
 plan and the world model's own similarity ranking, each as the chosen plan's distance from the
 demo over the average plan's: below 1 steers towards the expert), the open-loop prediction of
 the target episodes it did not train on (``lps wm predict``), and the closed-loop success on the
-grid's dev episodes (what ``lps experiment`` evaluated; BC beside it where the row has it).
+grid's dev episodes (what ``lps experiment`` evaluated), with the paired difference from BC: the
+BC evaluation of the same policy checkpoint on the same episodes, in whichever row has it.
 
 Run after ``lps experiment MANIFEST``; it trains and evaluates nothing:
 
@@ -30,6 +31,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from lpstrain.experiment import grid_runs  # noqa: E402
+from lpstrain.significance import mcnemar_exact, paired_bootstrap  # noqa: E402
 from lpstrain.training import value_run_name  # noqa: E402
 from lpstrain.world_model.predict import predict_from_run  # noqa: E402
 from steering_choice import diagnose  # noqa: E402
@@ -43,6 +45,27 @@ def closed_loop(eval_dir: Path) -> dict:
     doc = json.loads(f.read_text())
     return {m: {"success": r["mean"], "steps_to_success": r.get("steps_to_success"),
                 "episodes": doc["episodes_per_seed"] * len(doc["seeds"])} for m, r in doc["methods"].items()}
+
+
+def episodes_of(eval_dir: Path, method: str) -> dict:
+    """``{episode seed: success}`` of one method's per-seed results, and the policy checkpoint it ran."""
+    out, policy = {}, None
+    for f in sorted((eval_dir / "per_seed").glob(f"{method}_seed*.json")):
+        doc = json.loads(f.read_text())
+        policy = doc["key"]["checkpoints"]["policy"][0]
+        out.update(zip(doc["result"]["seeds"], doc["result"]["successes"]))
+    return {"policy": policy, "episodes": out}
+
+
+def against_bc(lps: dict, bcs: list[dict]) -> dict | None:
+    """The paired difference from the BC evaluation of the same policy checkpoint on the same
+    episodes (the grid's rows steer one policy; BC is evaluated in one of them)."""
+    bc = next((b for b in bcs if b["policy"] == lps["policy"] and set(lps["episodes"]) <= set(b["episodes"])), None)
+    if bc is None or not lps["episodes"]:
+        return None
+    seeds = sorted(lps["episodes"])
+    a, b = [lps["episodes"][k] for k in seeds], [bc["episodes"][k] for k in seeds]
+    return {"pairs": len(seeds), **paired_bootstrap(a, b), "mcnemar": mcnemar_exact(a, b)}
 
 
 def view_of(cfg) -> str:
@@ -67,7 +90,9 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for r in grid_runs(args.manifest, args.set):
+    runs = grid_runs(args.manifest, args.set)
+    bcs = [episodes_of(r.cfg.run_dir("eval"), "bc") for r in runs if "bc" in r.variant.methods]
+    for r in runs:
         if "lps" not in r.variant.methods:
             continue
         cfg = r.cfg
@@ -75,7 +100,8 @@ def main() -> None:
         tag = f"{cfg.name}_seed{r.train_seed}"
         wm_dir, policy_dir, value_dir = cfg.run_dir("finetune"), cfg.run_dir("policy"), cfg.run_dir(value_run_name("lps"))
         row = {"row": name, "experiment": cfg.name, "train_seed": r.train_seed, "view": view_of(cfg),
-               "closed_loop": closed_loop(cfg.run_dir("eval"))}
+               "closed_loop": closed_loop(cfg.run_dir("eval")),
+               "vs_bc": against_bc(episodes_of(cfg.run_dir("eval"), "lps"), bcs)}
         if not (value_dir / "done").is_file():
             row["missing"] = f"{value_dir} is not finished"
             rows.append(row)
@@ -100,18 +126,22 @@ def main() -> None:
     (out / "camera_study.json").write_text(json.dumps({"manifest": args.manifest, "set": args.set, "rows": rows}, indent=2))
     lines = [f"## {Path(args.manifest).name}: camera setups on dev episodes", "",
              "| row | world model sees | value: chosen / mean plan distance (corr.) | similarity: chosen / mean | "
-             "gripper bias of the choice | open-loop MSE (mean / step 16) | open-loop latent cosine | LPS dev success | BC dev success |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             "gripper bias of the choice | open-loop MSE (mean / step 16) | open-loop latent cosine | LPS dev success | "
+             "BC dev success | LPS − BC, paired (95% interval, McNemar p) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for w in rows:
         cl = w["closed_loop"]
         lps = f"{100 * cl['lps']['success']:.0f}% ({cl['lps']['episodes']})" if "lps" in cl else "not evaluated"
         bc = f"{100 * cl['bc']['success']:.0f}%" if "bc" in cl else "(the same policy)"
+        v = w["vs_bc"]
+        vs = (f"{100 * v['diff']:+.0f} [{100 * v['low']:+.0f}, {100 * v['high']:+.0f}], p = {v['mcnemar']['p']:.2g} "
+              f"({v['pairs']} pairs)") if v else "no paired BC"
         if "missing" in w:
-            lines.append(f"| {w['row']} | {w['view']} | {w['missing']} | | | | | {lps} | {bc} |")
+            lines.append(f"| {w['row']} | {w['view']} | {w['missing']} | | | | | {lps} | {bc} | {vs} |")
             continue
         lines.append(f"| {w['row']} | {w['view']} | {w['value_chosen_over_mean']:.2f} ({w['value_corr']:+.2f}) | "
                      f"{w['similarity_chosen_over_mean']:.2f} | {w['gripper_bias']:+.3f} | "
-                     f"{w['open_loop_mse_mean']:.4f} / {w['open_loop_mse_last']:.4f} | {w['open_loop_cosine_mean']:.3f} | {lps} | {bc} |")
+                     f"{w['open_loop_mse_mean']:.4f} / {w['open_loop_mse_last']:.4f} | {w['open_loop_cosine_mean']:.3f} | {lps} | {bc} | {vs} |")
     (out / "camera_study.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
