@@ -111,7 +111,8 @@ grid:
     methods: [lps]
     names: {lps: "LPS-sim*, agentview + wrist cameras"}
   # the same, the wrist camera's gate at its own learning rate (finetune.gate_lr): at the stage's
-  # 3e-4 the gate above reached only -0.13 in 2000 steps
+  # 3e-4 the gate above reached only -0.13 in 2000 steps (at 1e-2: -0.28, the same wrist image
+  # error, 56% on dev against 72%; benchmarks/results/lift_sim_cpu_camera/)
   - label: "30 demos"
     set: ["name=lift_sim_cpu_camera_both_gate", "data.target_episodes=30", "data.camera=agentview",
           "data.extra_cameras=[robot0_eye_in_hand]", "finetune.gate_lr=0.01",

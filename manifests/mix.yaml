@@ -21,6 +21,11 @@
 #
 # Every dataset stores the camera the world model reads as `agentview`. Weights are per
 # dataset; the three groups get equal total weight (sim 3 x 1/3, real 4 x 1/4, human 1).
+# Camera: the world model here sees the third-person `agentview` camera, the one OXE and
+# human video share. On Lift dev episodes no third-person world model tried so far steers as
+# well as the wrist one (agentview 68%, agentview + wrist from finetuning on 72%, wrist 94%,
+# BC 94%: benchmarks/results/lift_sim_cpu_camera/), so expect this setting to steer below BC
+# until one does.
 name: mix
 store: data/sim.zarr
 preset: small

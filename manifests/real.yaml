@@ -23,6 +23,11 @@
 # results/flow_background_noise1.5.json). Rendered frames have no noise and need no gate.
 # Re-running an ingest resumes (episodes already in the store count towards --episodes).
 # bridge/0.1.0 of the current TFDS catalog and Octo's bridge_dataset both ingest as `bridge`.
+# Camera: the world model here sees the third-person `agentview` camera, the one OXE and
+# human video share. On Lift dev episodes no third-person world model tried so far steers as
+# well as the wrist one (agentview 68%, agentview + wrist from finetuning on 72%, wrist 94%,
+# BC 94%: benchmarks/results/lift_sim_cpu_camera/), so expect this setting to steer below BC
+# until one does.
 name: real
 store: data/real.zarr
 preset: small

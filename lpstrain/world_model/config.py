@@ -124,8 +124,9 @@ class FinetuneConfig(TrainLoopConfig):
     gate_lr: float | None = None
     """Adam learning rate of the gates of ``data.extra_cameras`` (one number per camera, starting
     at 0); None: ``lr``. Adam moves a parameter by about its learning rate per step, so at
-    ``lr`` 3e-4 a gate can open by at most 0.6 in 2000 steps (the agentview + wrist model of
-    lift_sim_cpu_camera.yaml reached -0.13: the wrist view entered the latent at 13% scale)."""
+    ``lr`` 3e-4 a gate can open by at most 0.6 in 2000 steps. (In lift_sim_cpu_camera.yaml's
+    agentview + wrist model it ended at -0.13 at 3e-4 and at -0.28 at 1e-2, with the same wrist
+    image error: there the rate was not what limited the wrist view.)"""
 
     def __post_init__(self) -> None:
         super().__post_init__()
