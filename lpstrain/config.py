@@ -336,6 +336,8 @@ def stage_keys(stage: str, config: dict[str, Any]) -> tuple[str, ...]:
 
 
 def _flatten(node: Any, prefix: str, out: dict[str, Any]) -> dict[str, Any]:
+    if isinstance(node, tuple):  # a tuple field (e.g. world_model.crop) is a list in config.json
+        node = list(node)
     if isinstance(node, dict) and node:
         for k, v in node.items():
             _flatten(v, f"{prefix}.{k}" if prefix else str(k), out)

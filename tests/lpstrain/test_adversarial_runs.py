@@ -280,6 +280,17 @@ def test_stage_settings_cover_upstream_stages_and_nothing_else(stage, override, 
         assert any(k == override.split("=")[0] for k, _, _ in diffs)
 
 
+def test_a_tuple_setting_equals_its_json_round_trip():
+    """config.json holds a tuple field (world_model.crop's boxes) as a list: a resumed run made
+    with the same crop is the same run, another crop is a difference."""
+    import json
+
+    crop = "world_model.crop.agentview=[0.1,0.2,0.6,0.6]"
+    saved = json.loads(json.dumps(_cfg_dict(crop)))
+    assert config_differences(saved, _cfg_dict(crop), "pretrain") == []
+    assert config_differences(saved, _cfg_dict("world_model.crop.agentview=[0.0,0.2,0.6,0.6]"), "pretrain")
+
+
 def test_from_scratch_finetune_ignores_the_pretrain_settings():
     old = _cfg_dict("finetune.from_pretrained=false")
     assert config_differences(old, _cfg_dict("finetune.from_pretrained=false", "pretrain.steps=9"), "finetune") == []
