@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from lpstrain.experiment import grid_runs  # noqa: E402
-from lpstrain.significance import mcnemar_exact, paired_bootstrap  # noqa: E402
+from lpstrain.report import paired_against  # noqa: E402
 from lpstrain.training import value_run_name  # noqa: E402
 from lpstrain.world_model.predict import predict_from_run  # noqa: E402
 from steering_choice import diagnose  # noqa: E402
@@ -48,24 +48,25 @@ def closed_loop(eval_dir: Path) -> dict:
 
 
 def episodes_of(eval_dir: Path, method: str) -> dict:
-    """``{episode seed: success}`` of one method's per-seed results, and the policy checkpoint it ran."""
+    """``{episode seed: (success, length)}`` of one method's per-seed results, and the policy
+    checkpoint it ran."""
     out, policy = {}, None
     for f in sorted((eval_dir / "per_seed").glob(f"{method}_seed*.json")):
         doc = json.loads(f.read_text())
         policy = doc["key"]["checkpoints"]["policy"][0]
-        out.update(zip(doc["result"]["seeds"], doc["result"]["successes"]))
+        r = doc["result"]
+        out.update(zip(r["seeds"], zip(r["successes"], r["lengths"])))
     return {"policy": policy, "episodes": out}
 
 
-def against_bc(lps: dict, bcs: list[dict]) -> dict | None:
-    """The paired difference from the BC evaluation of the same policy checkpoint on the same
-    episodes (the grid's rows steer one policy; BC is evaluated in one of them)."""
+def against_bc(lps: dict, bcs: list[dict], label: str) -> dict | None:
+    """The paired difference (:func:`lpstrain.report.paired_against`) from the BC evaluation of
+    the same policy checkpoint on the same episodes (the grid's rows steer one policy; BC is
+    evaluated in one of them)."""
     bc = next((b for b in bcs if b["policy"] == lps["policy"] and set(lps["episodes"]) <= set(b["episodes"])), None)
     if bc is None or not lps["episodes"]:
         return None
-    seeds = sorted(lps["episodes"])
-    a, b = [lps["episodes"][k] for k in seeds], [bc["episodes"][k] for k in seeds]
-    return {"pairs": len(seeds), **paired_bootstrap(a, b), "mcnemar": mcnemar_exact(a, b)}
+    return paired_against(lps["episodes"], {k: bc["episodes"][k] for k in lps["episodes"]}, label)
 
 
 def view_of(cfg) -> str:
@@ -101,7 +102,7 @@ def main() -> None:
         wm_dir, policy_dir, value_dir = cfg.run_dir("finetune"), cfg.run_dir("policy"), cfg.run_dir(value_run_name("lps"))
         row = {"row": name, "experiment": cfg.name, "train_seed": r.train_seed, "view": view_of(cfg),
                "closed_loop": closed_loop(cfg.run_dir("eval")),
-               "vs_bc": against_bc(episodes_of(cfg.run_dir("eval"), "lps"), bcs)}
+               "vs_bc": against_bc(episodes_of(cfg.run_dir("eval"), "lps"), bcs, name)}
         if not (value_dir / "done").is_file():
             row["missing"] = f"{value_dir} is not finished"
             rows.append(row)
@@ -134,7 +135,7 @@ def main() -> None:
         lps = f"{100 * cl['lps']['success']:.0f}% ({cl['lps']['episodes']})" if "lps" in cl else "not evaluated"
         bc = f"{100 * cl['bc']['success']:.0f}%" if "bc" in cl else "(the same policy)"
         v = w["vs_bc"]
-        vs = (f"{100 * v['diff']:+.0f} [{100 * v['low']:+.0f}, {100 * v['high']:+.0f}], p = {v['mcnemar']['p']:.2g} "
+        vs = (f"{100 * v['diff']:+.0f} [{100 * v['ci_low']:+.0f}, {100 * v['ci_high']:+.0f}], p = {v['mcnemar_p']:.2g} "
               f"({v['pairs']} pairs)") if v else "no paired BC"
         if "missing" in w:
             lines.append(f"| {w['row']} | {w['view']} | {w['missing']} | | | | | {lps} | {bc} | {vs} |")

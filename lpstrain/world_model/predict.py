@@ -56,10 +56,9 @@ def open_loop(wm: WorldModel, images: dict[str, torch.Tensor], actions: torch.Te
     feat_p = wm.feature({k: v[:, context:] for k, v in post.items()})
     pred = wm.decode(feat_i).clamp(0, 1).float()
     images = images[wm.camera]
-    real = wm.view(images[:, context:].reshape(-1, *images.shape[2:]), wm.camera)
-    real = real.permute(0, 2, 3, 1).reshape(B, horizon, wm.image_size, wm.image_size, 3)
-    ctx = wm.view(images[:, :context].reshape(-1, *images.shape[2:]), wm.camera)
-    ctx = ctx.permute(0, 2, 3, 1).reshape(B, context, wm.image_size, wm.image_size, 3)
+    seen = wm.view(images.reshape(-1, *images.shape[2:]), wm.camera)  # every frame as the model sees it
+    seen = seen.permute(0, 2, 3, 1).reshape(B, L, wm.image_size, wm.image_size, 3)
+    real, ctx = seen[:, context:], seen[:, :context]
     return {
         "pred": pred,
         "real": real,
