@@ -613,7 +613,7 @@ def compute_flow(
         tasks: list[FlowTask] = []
         reports = []
         for ds, cam in targets:
-            done = _prepare(ds, cam, record, overwrite)
+            done = flow_done(ds, cam) if _complete(ds, cam, record, overwrite) else _prepare(ds, cam, record, overwrite)
             rep = FlowTarget(ds.name, cam, episodes_total=ds.num_episodes, episodes_skipped=int(done.sum()))
             reports.append(rep)
             for e in np.flatnonzero(~done):
@@ -625,9 +625,11 @@ def compute_flow(
 
         from tqdm import tqdm
 
+        pending = {(t.dataset, t.camera) for t in tasks}
         handles = {
             (ds.name, cam): (ds.frame_writer(flow_key(cam)), ds.frame_writer(flow_done_key(cam), group="meta"))
             for ds, cam in targets
+            if (ds.name, cam) in pending
         }
         bar = tqdm(total=total, unit="frame", desc=f"flow {method}", disable=not progress, smoothing=0.1)
         try:
@@ -643,6 +645,19 @@ def compute_flow(
         finally:
             bar.close()
     return reports
+
+
+def _complete(ds: Dataset, cam: str, record: dict[str, Any], overwrite: bool) -> bool:
+    """Whether ``flow_<cam>`` is whole, with these settings and at this shape: then nothing is
+    written to the dataset and its lock is not taken (another process may be appending to it, or
+    checking it the same way)."""
+    old = (ds.attrs.get("flow") or {}).get(cam)
+    if overwrite or old is None or not _same_settings(old, record) or not ds.has(flow_key(cam)):
+        return False
+    a = ds.array(flow_key(cam))
+    h, w = ds.spec.image_size
+    return (a.shape[1:] == (h, w, 2) and str(a.dtype) == record["dtype"] and a.shape[0] >= ds.num_frames
+            and bool(flow_done(ds, cam).all()))
 
 
 def _prepare(ds: Dataset, cam: str, record: dict[str, Any], overwrite: bool) -> np.ndarray:

@@ -177,6 +177,16 @@ def test_compute_writes_flow_records_settings_and_skips_done(tmp_path):
             assert abs(np.median(f[:-1, 6:-6, 6:-6, 0]) + 1.0) < 0.15
     again = compute_flow(path, progress=False)
     assert all(r.episodes_computed == 0 and r.episodes_skipped == 3 for r in again)
+    # whole flow is only read: it does not take the dataset's lock, which another experiment
+    # checking the same store may hold at that moment
+    with Store.open(path, "a") as other:
+        other["ds"].set_attrs(note="held")
+        held = compute_flow(path, progress=False)
+        assert all(r.episodes_computed == 0 and r.episodes_skipped == 3 for r in held)
+    with Store.open(path, "a") as other:
+        other["ds"].append_episode(make_episode(spec, 4, index=3))
+        with pytest.raises(LpsError, match="dataset 'ds' is being written by another process"):
+            compute_flow(path, progress=False)  # now there is an episode to compute
 
 
 def test_dataset_growth_computes_only_new_episodes(tmp_path):
