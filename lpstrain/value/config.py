@@ -32,6 +32,11 @@ class ValueConfig:
     Where a world model's features are all nearly parallel (cosine ~0.99 between the expert and
     policy branches) the penalty is tiny beside the returns; the training log's ``value/penalty``
     shows its size."""
+    plans: int = 1
+    """Policy plans sampled and imagined per expert window (the policy branch); each is labelled
+    with its own penalty and the policy branch's loss averages over them (1: Algorithm 1 as
+    published). At inference the value ranks ``eval.num_plans`` plans of one observation and the
+    chosen one is the spread's extreme: more plans per window show the value that spread."""
     steps: int = 3000
     """Gradient steps."""
     batch_size: int = 32
@@ -46,7 +51,7 @@ class ValueConfig:
     """Newest checkpoints kept on disk (older ones are deleted after a new one is whole); 0: all."""
 
     def __post_init__(self) -> None:
-        positive(self, "horizon", "units", "steps", "batch_size", "lr", "log_every", "ckpt_every")
+        positive(self, "horizon", "units", "plans", "steps", "batch_size", "lr", "log_every", "ckpt_every")
         non_negative(self, "layers", "penalty_scale", "keep_checkpoints")
         fraction(self, "gamma", "lam")
         fraction(self, "target_tau", zero=False)

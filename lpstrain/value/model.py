@@ -67,18 +67,28 @@ def lambda_returns(rewards: Tensor, values: Tensor, gamma: float, lam: float) ->
     return torch.stack(out[::-1], 1)
 
 
+def per_plan(x: Tensor, like: Tensor) -> Tensor:
+    """The expert branch's rows ``x`` (B, ...) repeated for the policy branch's ``like`` (B * K,
+    ...): K plans per window, rows ``i * K .. (i + 1) * K - 1`` of window ``i``."""
+    if like.shape[0] % x.shape[0]:
+        raise ValueError(f"{like.shape[0]} policy rows for {x.shape[0]} expert windows: not a whole number of plans each")
+    return x.repeat_interleave(like.shape[0] // x.shape[0], dim=0)
+
+
 def branch_rewards(mode: str, rewards: Tensor, feat: Tensor, feat_policy: Tensor, penalty_scale: float = 1.0) -> Tensor | None:
     """Rewards of the policy branch for ``mode`` (None: the branch is not used).
 
-    rewards (B, H) expert rewards; feat / feat_policy (B, H+1, F) features of states t..t+h.
-    The penalty compares the states each step reaches (indices 1..H); ``penalty_scale`` 1 is
-    Algorithm 1 as published."""
+    rewards (B, H) expert rewards; feat (B, H+1, F) / feat_policy (B * K, H+1, F) features of
+    states t..t+h, K plans per window (:func:`per_plan`). The penalty compares the states each
+    step reaches (indices 1..H); ``penalty_scale`` 1 is Algorithm 1 as published. Returns
+    (B * K, H)."""
     if mode == "vanilla":
         return None
+    rewards = per_plan(rewards, feat_policy)
     if mode == "bootstrap":
         return rewards
     if mode == "lps":
-        return rewards + penalty_scale * similarity_penalty(feat[:, 1:], feat_policy[:, 1:])
+        return rewards + penalty_scale * similarity_penalty(per_plan(feat, feat_policy)[:, 1:], feat_policy[:, 1:])
     raise ValueError(f"unknown value mode {mode!r} (valid: {', '.join(MODES)})")
 
 
@@ -98,11 +108,12 @@ class RobustValue(nn.Module):
     def loss(self, feat: Tensor, feat_policy: Tensor, rewards: Tensor) -> tuple[Tensor, dict[str, Tensor]]:
         """Expects (all from the frozen world model, no grad):
             feat:        (B, H+1, F) features of s_t and the H states imagined with the expert actions
-            feat_policy: (B, H+1, F) the same from s_t with the policy's plan
+            feat_policy: (B * K, H+1, F) the same from s_t with K policy plans per window
+                         (rows ``i * K .. (i + 1) * K - 1`` of window i; K = 1 as published)
             rewards:     (B, H) expert rewards r_t .. r_{t+H-1}
         Returns (loss, metrics)."""
         B, H1, Fd = feat.shape
-        assert feat_policy.shape == feat.shape and rewards.shape == (B, H1 - 1), (feat.shape, feat_policy.shape, rewards.shape)
+        assert feat_policy.shape[1:] == feat.shape[1:] and rewards.shape == (B, H1 - 1), (feat.shape, feat_policy.shape, rewards.shape)
         feat, feat_policy = feat.detach(), feat_policy.detach()
         with torch.no_grad():
             ret = lambda_returns(rewards, self.target(feat), self.gamma, self.lam)
@@ -116,7 +127,7 @@ class RobustValue(nn.Module):
             v_p = self.value(feat_policy[:, :-1])
             loss = loss + F.mse_loss(v_p, ret_p)
             metrics.update(value_policy=v_p.mean().detach(), return_policy=ret_p.mean(),
-                           penalty=(r_policy - rewards).mean())
+                           penalty=(r_policy - per_plan(rewards, r_policy)).mean())
         metrics["loss"] = loss.detach()
         return loss, metrics
 

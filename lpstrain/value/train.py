@@ -1,9 +1,10 @@
 """``lps train stage=value``: Algorithm 1 on the finetuned world model and the trained policy.
 
 Each step: a batch of expert windows from the target dataset; the world model filters the
-first ``context`` frames into ``s_t``; the policy samples one plan from the observation at
-``t``; both the expert actions and the plan are imagined from ``s_t`` (no gradient into the
-world model or the policy); :class:`RobustValue` regresses on the λ-returns of both branches.
+first ``context`` frames into ``s_t``; the policy samples ``value.plans`` plans (one as published)
+from the observation at ``t``; the expert actions and the plans are imagined from ``s_t`` (no
+gradient into the world model or the policy); :class:`RobustValue` regresses on the λ-returns of
+both branches.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from lpstrain.distributed import Shard, barrier, data_parallel, finish, init_dis
 from lpstrain.metrics import StepTimer, announce, header, progress
 from lpstrain.runs import Run, resolve_device, seed_everything
 from lpstrain.training import Checkpoints, Stream, load_checkpoint, require_done, step_loader, step_seed, value_run_name
-from lpstrain.value.model import RobustValue, value_meta
+from lpstrain.value.model import RobustValue, per_plan, value_meta
 
 CONTEXT = 4  # frames the world model filters before s_t
 
@@ -35,12 +36,14 @@ def policy_obs(batch: dict[str, torch.Tensor], policy, t: int) -> dict[str, torc
 
 
 @torch.no_grad()
-def imagine_branches(wm, policy, normalizer, batch, horizon: int, generator=None, shard: Shard | None = None):
-    """Features of both branches from the same ``s_t``.
+def imagine_branches(wm, policy, normalizer, batch, horizon: int, generator=None, shard: Shard | None = None,
+                     plans: int = 1):
+    """Features of both branches from the same ``s_t``, ``plans`` policy plans per window.
 
     batch windows of ``CONTEXT + horizon - 1`` frames; frame ``CONTEXT - 1`` is ``t``; under
     ``shard`` the batch is a block of a global batch and its plans draw that block's noise.
-    Returns (feat (B, H+1, F), feat_policy (B, H+1, F), rewards (B, H))."""
+    Returns (feat (B, H+1, F), feat_policy (B * plans, H+1, F), rewards (B, H)); rows
+    ``i * plans .. (i + 1) * plans - 1`` of feat_policy are window i's."""
     t = CONTEXT - 1
     dev = wm.device
     images = {c: batch[f"image_{c}"][:, : t + 1].to(dev) for c in wm.cameras}
@@ -50,17 +53,17 @@ def imagine_branches(wm, policy, normalizer, batch, horizon: int, generator=None
     post = wm.observe(images, act[:, : t + 1], first[:, : t + 1], sample=False)
     start = {k: v[:, -1] for k, v in post.items()}
     expert_actions = act[:, t : t + horizon]
-    plan = policy.sample({k: v.to(dev) for k, v in policy_obs(batch, policy, t).items()}, num_samples=1, generator=generator,
-                         shard=shard)
+    plan = policy.sample({k: v.to(dev) for k, v in policy_obs(batch, policy, t).items()}, num_samples=plans,
+                         generator=generator, shard=shard)
     plan = normalizer.normalize(plan[:, :horizon].float()).clamp(-1, 1)
-    # both branches from the same s_t in one batched imagination (2B rows, half the per-step calls)
+    # both branches from the same s_t in one batched imagination ((1 + plans) B rows)
     B = expert_actions.shape[0]
-    both = wm.imagine({k: torch.cat([v, v]) for k, v in start.items()}, torch.cat([expert_actions, plan.to(expert_actions.dtype)]),
-                      sample=False)
+    both = wm.imagine({k: torch.cat([v, v.repeat_interleave(plans, dim=0)]) for k, v in start.items()},
+                      torch.cat([expert_actions, plan.to(expert_actions.dtype)]), sample=False)
     f0 = wm.feature(start)[:, None]
     f_both = wm.feature(both)
     feat = torch.cat([f0, f_both[:B]], 1).float()
-    feat_p = torch.cat([f0, f_both[B:]], 1).float()
+    feat_p = torch.cat([f0.repeat_interleave(plans, dim=0), f_both[B:]], 1).float()
     rewards = batch["reward"][:, t : t + horizon].to(dev).float()
     return feat, feat_p, rewards
 
@@ -108,13 +111,15 @@ def run_value(cfg) -> Path:
     loader = step_loader(dataset, vc.batch_size, vc.steps, start_step, cfg.seed, dist, "value.batch_size", cfg.data.num_workers)
     loss_fn = data_parallel(rv, device, dist, "loss")
     announce(header(f"value ({vc.mode})", sum(p.numel() for p in rv.value.parameters()), device, dist.world_size, [entry],
-                    start_step, vc.steps, vc.batch_size, extra=f"horizon {vc.horizon}"), dist.is_main)
+                    start_step, vc.steps, vc.batch_size, extra=f"horizon {vc.horizon}, {vc.plans} plan(s) per window"),
+             dist.is_main)
     bar = progress(f"value ({vc.mode})", vc.steps, start_step, dist.is_main)
     timer = StepTimer()
     done = start_step
     for step, batch in enumerate(loader, start=start_step):
         gen.manual_seed(step_seed(cfg.seed, step, Stream.VALUE))  # the plan of step k depends only on k
-        feat, feat_p, rewards = imagine_branches(wm, policy, normalizer, batch, vc.horizon, generator=gen, shard=dist.shard)
+        feat, feat_p, rewards = imagine_branches(wm, policy, normalizer, batch, vc.horizon, generator=gen, shard=dist.shard,
+                                                 plans=vc.plans)
         loss, metrics = loss_fn(feat, feat_p, rewards)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -142,5 +147,5 @@ def value_metrics(metrics: dict[str, torch.Tensor], feat: torch.Tensor, feat_p: 
     reaches, those the penalty compares; logged in every mode)."""
     row = {"train/loss": float(metrics["loss"])}
     row.update({f"value/{k}": float(v) for k, v in metrics.items() if k != "loss"})
-    row["value/cos_sim"] = float(F.cosine_similarity(feat[:, 1:], feat_p[:, 1:], dim=-1).mean())
+    row["value/cos_sim"] = float(F.cosine_similarity(per_plan(feat, feat_p)[:, 1:], feat_p[:, 1:], dim=-1).mean())
     return row

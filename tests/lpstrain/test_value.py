@@ -38,6 +38,35 @@ def test_branch_rewards_per_mode():
         branch_rewards("best", r, feat, feat)
 
 
+def test_several_plans_per_window_are_each_penalised_against_their_window():
+    r = torch.rand(2, 4)
+    expert = torch.zeros(2, 5, 6)
+    expert[0, ..., 0] = 1  # window 0's expert states point along axis 0, window 1's along axis 1
+    expert[1, ..., 1] = 1
+    plans = torch.zeros(4, 5, 6)  # 2 plans per window: rows 0, 1 of window 0, rows 2, 3 of window 1
+    plans[0, ..., 0] = 1  # equal to its window's expert states
+    plans[1, ..., 1] = 1  # orthogonal to them
+    plans[2, ..., 1] = 3  # parallel
+    plans[3, ..., 1] = -1  # opposite
+    got = branch_rewards("lps", r, expert, plans)
+    want = torch.stack([r[0], r[0] - 0.5, r[1], r[1] - 1.0])
+    assert torch.allclose(got, want, atol=1e-6)
+    assert torch.equal(branch_rewards("bootstrap", r, expert, plans), r.repeat_interleave(2, dim=0))
+    with pytest.raises(ValueError, match="not a whole number of plans"):
+        branch_rewards("lps", r, expert, plans[:3])
+
+
+def test_a_plan_repeated_k_times_gives_the_loss_of_one_plan():
+    torch.manual_seed(0)
+    B, H, F = 3, 4, 6
+    feat, feat_p, r = torch.randn(B, H + 1, F), torch.randn(B, H + 1, F), torch.rand(B, H)
+    rv = RobustValue(F, 16, 2, "lps")
+    one, m1 = rv.loss(feat, feat_p, r)
+    three, m3 = rv.loss(feat, feat_p.repeat_interleave(3, dim=0), r)
+    assert torch.allclose(one, three, atol=1e-6)
+    assert torch.allclose(m1["penalty"], m3["penalty"], atol=1e-6)
+
+
 def test_lambda_returns_match_the_recursion():
     r = torch.tensor([[1.0, 0.0, 2.0]])
     v = torch.tensor([[0.5, 1.0, 1.5, 2.0]])

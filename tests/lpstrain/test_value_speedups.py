@@ -86,3 +86,29 @@ def test_batched_branches_equal_each_branch_imagined_alone():
         torch.testing.assert_close(g, w, rtol=1e-5, atol=1e-5)
     assert not torch.allclose(got[0][:, 1:], got[1][:, 1:])  # the two branches differ
     np.testing.assert_allclose(_value_losses(*got), _value_losses(*want), rtol=1e-5)
+
+
+def test_several_plans_per_window_are_each_imagined_from_their_window():
+    wm, policy, norm = _models()
+    batch = _windows(2, policy.encoder.image_size, seed=1)
+    K = 3
+    feat, feat_p, rewards = imagine_branches(wm, policy, norm, batch, H, generator=torch.Generator().manual_seed(5), plans=K)
+    assert feat.shape == (2, H + 1, wm.feature_dim) and feat_p.shape == (2 * K, H + 1, wm.feature_dim)
+    t = CONTEXT - 1
+    act = norm.normalize(batch["action"].float())
+    first = batch["is_first"].clone()
+    first[:, 0] = True
+    with torch.no_grad():
+        post = wm.observe({"agentview": batch["image_agentview"][:, : t + 1]}, act[:, : t + 1], first[:, : t + 1], sample=False)
+        plans = policy.sample(policy_obs(batch, policy, t), num_samples=K, generator=torch.Generator().manual_seed(5))
+        plans = norm.normalize(plans[:, :H].float()).clamp(-1, 1)
+        for i in range(2):
+            start = {k: v[i : i + 1, -1] for k, v in post.items()}
+            for k in range(K):  # plan k of window i, imagined alone from window i's state
+                alone = wm.feature(wm.imagine(start, plans[i * K + k : i * K + k + 1], sample=False))
+                torch.testing.assert_close(feat_p[i * K + k, 1:], alone[0], rtol=1e-5, atol=1e-5)
+                torch.testing.assert_close(feat_p[i * K + k, 0], feat[i, 0])
+    assert not torch.allclose(feat_p[0, 1:], feat_p[1, 1:])  # the plans of one window differ
+    rv = RobustValue(feat.shape[-1], 16, 2, "lps")
+    loss, metrics = rv.loss(feat, feat_p, rewards)
+    assert torch.isfinite(loss) and float(metrics["penalty"]) < 0
