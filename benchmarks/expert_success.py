@@ -52,7 +52,8 @@ def merge(parts: list[str], out_path: Path) -> None:
         if len({(r["horizon"], r["seed"]) for r in rs}) > 1:
             raise SystemExit(f"{key}: the parts differ in horizon or base seed, they cannot be joined")
         episodes = sorted({e["index"]: e for r in rs for e in r["per_episode"]}.values(), key=lambda e: e["index"])
-        results[key] = summarize(episodes, rs[0]["horizon"], rs[0]["seed"], sum(r["seconds"] for r in rs))
+        grip = {"gripper": rs[0]["gripper"]} if "gripper" in rs[0] else {}
+        results[key] = {**grip, **summarize(episodes, rs[0]["horizon"], rs[0]["seed"], sum(r["seconds"] for r in rs))}
         row = results[key]
         print(f"{key}: success {row['successes']}/{row['episodes']} = {row['success_rate']:.2f}", flush=True)
     out_path.parent.mkdir(parents=True, exist_ok=True)
@@ -74,7 +75,7 @@ def main() -> None:
         merge(args.merge, Path(args.out))
         return
 
-    from lpsdata.experts import EXPERT_TASKS, make_expert, run_episode
+    from lpsdata.experts import EXPERT_TASKS, expert_gripper, make_expert, run_episode
     from lpsdata.sim import episode_seed, make_env
 
     out_path = Path(args.out)
@@ -84,7 +85,7 @@ def main() -> None:
             if robot not in EXPERT_TASKS.get(task, ()):
                 print(f"{task:17s} {robot:8s} no scripted expert", flush=True)
                 continue
-            env = make_env(robot, task, cameras=())
+            env = make_env(robot, task, cameras=(), gripper=expert_gripper(task, robot))
             t0 = time.perf_counter()
             episodes = []
             for i in range(args.first, args.first + args.episodes):
@@ -98,7 +99,7 @@ def main() -> None:
                               hammer_pos=[round(float(v), 3) for v in tr.payload_pos])
                 episodes.append(ep)
                 dt = time.perf_counter() - t0
-                row = summarize(episodes, env.horizon, args.seed, dt)
+                row = {"gripper": env.gripper, **summarize(episodes, env.horizon, args.seed, dt)}
                 results[f"{task}/{robot}"] = row
                 out_path.parent.mkdir(parents=True, exist_ok=True)
                 out_path.write_text(json.dumps(results, indent=2))

@@ -15,9 +15,9 @@ Experts:
 task           robots                              phases
 =============  ==================================  ========================================
 Lift           Panda, IIWA, UR5e, Kinova3          approach, descend, close, lift
-PickPlaceCan   Panda, IIWA                         approach, descend, close, lift, carry,
+PickPlaceCan   Panda, IIWA, UR5e*, Kinova3*        approach, descend, close, lift, carry,
                                                    lower, release, retreat
-Square         Panda, IIWA                         approach the handle, descend, close, lift,
+Square         Panda, IIWA, UR5e*, Kinova3*        approach the handle, descend, close, lift,
                                                    carry over the peg turning the nut square
                                                    to it (closed loop on the nut), lower,
                                                    release, retreat
@@ -30,13 +30,15 @@ Transport      Panda (both arms)                   arm 0: lid off the start bin,
 =============  ==================================  ========================================
 
 (Square: ``NutAssemblySquare``; Transport: ``TwoArmTransport``, 14-D action, one expert per
-arm.) No expert yet for PickPlaceCan and Square on UR5e / Kinova3: their Robotiq 85 gripper
-stops with the fingertips ~5.6 cm apart in robosuite 1.5.2 (its linkage collides with itself),
-wider than the 5 cm can and the nut's 3.2 cm handle. Transport has only Panda so far.
+arm.) * with the Robotiq 140 gripper (:data:`EXPERT_GRIPPERS`): UR5e's and Kinova3's own
+Robotiq 85 stops with the fingertips ~5.6 cm apart in robosuite 1.5.2 (its linkage collides
+with itself), wider than the 5 cm can and the nut's 3.2 cm handle. Transport has only Panda so
+far.
 
-Grippers: Panda's parallel jaw grasps the cube across two faces; the Robotiq 85 gripper
-(UR5e, Kinova3) slips on faces and holds the cube across its diagonal (45° yaw) a little below
-its centre; the Robotiq 140 (IIWA) grasps across faces like Panda.
+Grippers (:data:`GRIPPERS`, by robosuite gripper class): Panda's parallel jaw grasps the cube
+across two faces; the Robotiq 85 (UR5e, Kinova3) slips on faces and holds the cube across its
+diagonal (45° yaw) a little below its centre; the Robotiq 140 (IIWA) grasps across faces like
+Panda.
 
 Usage::
 
@@ -58,13 +60,8 @@ from lpsdata.sim import SimEnv
 
 EXPERT_TASKS = {
     "Lift": ("Panda", "IIWA", "UR5e", "Kinova3"),
-    # The Robotiq 85 (UR5e, Kinova3) stops with its fingertips ~5.6 cm apart, wider than the
-    # 5 cm can: its fingers do not touch it (a Lift cube is held across its 5.7 cm diagonal).
-    # No expert for those two yet.
-    "PickPlaceCan": ("Panda", "IIWA"),
-    # The Robotiq 85 (UR5e, Kinova3) stops with its fingertips ~5.6 cm apart (its linkage
-    # collides with itself in robosuite 1.5.2): it cannot close on the 3.2 cm handle.
-    "NutAssemblySquare": ("Panda", "IIWA"),
+    "PickPlaceCan": ("Panda", "IIWA", "UR5e", "Kinova3"),
+    "NutAssemblySquare": ("Panda", "IIWA", "UR5e", "Kinova3"),
     # Both arms the same robot. IIWA (Robotiq 140) not yet: its hand stops 3 cm above the axis
     # of the hammer's handle, which lies on the start bin's floor (grip site at z 0.856 against
     # the axis at 0.826, episode 0), and closes without both pads on it. Open, the Robotiq 140's
@@ -74,8 +71,26 @@ EXPERT_TASKS = {
     "TwoArmTransport": ("Panda",),
 }
 
+EXPERT_GRIPPERS = {
+    # The Robotiq 85 (UR5e's and Kinova3's own gripper) stops with its fingertips ~5.6 cm apart
+    # in robosuite 1.5.2 (its linkage collides with itself): wider than the 5 cm can, and it
+    # cannot close on the nut's 3.2 cm handle. These experts grasp with the Robotiq 140 (IIWA's
+    # gripper) on those arms; the store records the gripper (provenance.env.gripper).
+    ("PickPlaceCan", "UR5e"): "Robotiq140Gripper",
+    ("PickPlaceCan", "Kinova3"): "Robotiq140Gripper",
+    ("NutAssemblySquare", "UR5e"): "Robotiq140Gripper",
+    ("NutAssemblySquare", "Kinova3"): "Robotiq140Gripper",
+}
+"""The gripper an expert of (task, robot) needs where it is not the robot's own."""
 
-@dataclass
+
+def expert_gripper(task: str, robot: str) -> str | None:
+    """The gripper :func:`lpsdata.sim.make_env` must put on ``robot`` for ``task``'s expert
+    (None: the robot's own)."""
+    return EXPERT_GRIPPERS.get((task, robot))
+
+
+@dataclass(frozen=True)
 class GripperProfile:
     """How a gripper grasps: yaw offset from the object's faces, grasp height below the
     object's centre, and the fewest closing steps that hold."""
@@ -86,11 +101,10 @@ class GripperProfile:
     handle_dz: float = 0.008  # grasp height above a flat handle's centre (NutAssemblySquare)
 
 
-GRIPPERS = {
-    "Panda": GripperProfile(yaw_offset=0.0, grasp_dz=-0.003, close_steps=12),
-    "IIWA": GripperProfile(yaw_offset=0.0, grasp_dz=-0.008, close_steps=18),
-    "UR5e": GripperProfile(yaw_offset=np.pi / 4, grasp_dz=-0.018, close_steps=22),
-    "Kinova3": GripperProfile(yaw_offset=np.pi / 4, grasp_dz=-0.018, close_steps=22),
+GRIPPERS = {  # by robosuite gripper class (Panda's own, IIWA's own, UR5e's and Kinova3's own)
+    "PandaGripper": GripperProfile(yaw_offset=0.0, grasp_dz=-0.003, close_steps=12),
+    "Robotiq140Gripper": GripperProfile(yaw_offset=0.0, grasp_dz=-0.008, close_steps=18),
+    "Robotiq85Gripper": GripperProfile(yaw_offset=np.pi / 4, grasp_dz=-0.018, close_steps=22),
 }
 
 
@@ -134,9 +148,17 @@ class Expert:
                 f"no scripted expert for {env.task}/{env.robot}: experts exist for "
                 + "; ".join(f"{t}: {', '.join(r)}" for t, r in EXPERT_TASKS.items())
             )
+        need = expert_gripper(env.task, env.robot)
+        if need is not None and env.gripper != need:
+            raise LpsError(
+                f"the {env.task} expert on {env.robot} grasps with {need}, this env has {env.gripper}: "
+                f"make_env(..., gripper={need!r}) (collection does it)"
+            )
+        if env.gripper not in GRIPPERS:
+            raise LpsError(f"no expert grasps with {env.gripper} (grippers with one: {', '.join(GRIPPERS)})")
         self.env = env
         self.rng = rng if rng is not None else np.random.default_rng()
-        self.grip = GRIPPERS[env.robot]
+        self.grip = GRIPPERS[env.gripper]
         self.done = False
         self.arm = 0  # which robot of the env this expert drives (bimanual tasks: one expert per arm)
         self.base_rot: np.ndarray | None = None  # world -> that robot's base frame, when it is turned
@@ -398,6 +420,19 @@ class NutAssemblySquareExpert(_Phased):
 
     HANDLE_PERIOD = np.pi  # the handle is held across its width, either way round
 
+    # Kinova3's hand reaches x ~0.18 m at the carry's height (the peg stands at 0.23): with the
+    # handle to a side, the hand is beside the nut and stalls 4 cm short of the peg (1 of 4
+    # episodes placed it); with the handle pointing back the hand is 6 cm behind the nut.
+    HANDLE_BACK = ("Kinova3",)
+
+    def handle_yaws(self) -> tuple[float, ...]:
+        """The nut yaws the carry may turn it to: its handle pointing back at the robot, or to a
+        side (the smallest turn is taken); only back for the short-reach arms of
+        :attr:`HANDLE_BACK`."""
+        if self.env.robot in self.HANDLE_BACK:
+            return (np.pi,)
+        return (np.pi / 2, np.pi, -np.pi / 2)
+
     def nut(self) -> tuple[np.ndarray, float]:
         env = self.env.raw
         body = env.obj_body_id[env.nuts[env.nut_id].name]
@@ -450,7 +485,7 @@ class NutAssemblySquareExpert(_Phased):
             # handle on the far side the hand would have to reach past the peg, at the edge of
             # the arms' workspace.
             _, ny = self.nut()
-            turn = min((_wrap(c - ny, 2 * np.pi) for c in (np.pi / 2, np.pi, -np.pi / 2)), key=abs)
+            turn = min((_wrap(c - ny, 2 * np.pi) for c in self.handle_yaws()), key=abs)
             return self.eef_yaw() + turn
 
         def lifted() -> np.ndarray:

@@ -62,6 +62,8 @@ def _env_args(spec: Any) -> dict[str, Any]:
     }
     if spec.task in BIMANUAL:
         kw["env_configuration"] = BIMANUAL[spec.task]
+    if env.get("gripper"):  # robosuite.make's own key: the exported demos replay on the gripper they were made with
+        kw["gripper_types"] = env["gripper"]
     return {"env_name": spec.task, "type": 1, "env_kwargs": kw, "lps_provenance": spec.provenance}
 
 

@@ -176,9 +176,11 @@ class SimEnv:
         seed: int,
         horizon: int,
         control_freq: int,
+        gripper: str | None = None,
     ):
         check_task_robot(task, robot)
         suite = import_robosuite()
+        check_gripper(gripper)
         import mujoco
         from robosuite.controllers import load_composite_controller_config
 
@@ -208,7 +210,10 @@ class SimEnv:
             ignore_done=True,  # the horizon is enforced here, so that done means one thing
             reward_shaping=False,
             seed=self.seed,
+            **({} if gripper is None else {"gripper_types": gripper}),
         )
+        self.gripper = type(self.raw.robots[0].gripper["right"]).__name__
+        """The robosuite gripper class on every arm (the robot's own unless ``gripper`` named one)."""
         model = self.raw.sim.model._model
         valid = [model.camera(i).name for i in range(model.ncam)]
         missing = [c for c in self.cameras if c not in valid]
@@ -267,6 +272,7 @@ class SimEnv:
         return {
             "robot": self.robot,
             "task": self.task,
+            "gripper": self.gripper,
             "cameras": list(self.cameras),
             "image_size": list(self.image_size),
             "seed": self.seed,
@@ -397,13 +403,27 @@ def make_env(
     seed: int = 0,
     horizon: int | None = None,
     control_freq: int = DEFAULT_CONTROL_FREQ,
+    gripper: str | None = None,
 ) -> SimEnv:
     """Build a :class:`SimEnv`. ``cameras=()`` skips rendering (low-dim only, ~5x faster).
     ``horizon`` defaults to the task's :data:`DEFAULT_HORIZON`. A bimanual task
-    (:data:`BIMANUAL`) puts two ``robot`` arms in it."""
+    (:data:`BIMANUAL`) puts two ``robot`` arms in it. ``gripper``: a robosuite gripper class
+    (e.g. ``Robotiq140Gripper``) on every arm instead of the robot's own (None)."""
     check_task_robot(task, robot)
     horizon = DEFAULT_HORIZON[task] if horizon is None else int(horizon)
-    return SimEnv(robot, task, cameras, image_size, seed, horizon, control_freq)
+    return SimEnv(robot, task, cameras, image_size, seed, horizon, control_freq, gripper)
+
+
+def check_gripper(gripper: str | None) -> None:
+    """Raise :class:`LpsError` listing robosuite's grippers when ``gripper`` is not one (None
+    passes: the robot's own)."""
+    if gripper is None:
+        return
+    from robosuite.models.grippers import GRIPPER_MAPPING
+
+    valid = sorted(k for k in GRIPPER_MAPPING if k is not None)
+    if gripper not in valid:
+        raise LpsError(f"unknown gripper {gripper!r}: robosuite's grippers are {', '.join(valid)}")
 
 
 def env_settings_from_spec(spec: Any) -> dict[str, Any]:
@@ -424,8 +444,8 @@ def make_env_from_dataset(
     image_size: int | tuple[int, int] | None = None,
     horizon: int | None = None,
 ) -> SimEnv:
-    """An env with the settings a dataset was collected with (robot, task, control frequency,
-    horizon, cameras, image size, seed); any argument given overrides the recorded one.
+    """An env with the settings a dataset was collected with (robot, task, gripper, control
+    frequency, horizon, cameras, image size, seed); any argument given overrides the recorded one.
 
     The construction ``seed`` fixes model-level randomization (Lift draws its cube's size when
     the model is built): keep the recorded one to replay stored episodes exactly; another seed
@@ -439,4 +459,5 @@ def make_env_from_dataset(
         seed=int(s.get("seed", 0)) if seed is None else seed,
         horizon=s["horizon"] if horizon is None else horizon,
         control_freq=s["control_freq"],
+        gripper=s.get("gripper"),  # absent from datasets made before it was recorded: the robot's own
     )

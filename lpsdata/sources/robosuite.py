@@ -45,7 +45,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lpsdata.errors import LpsError
-from lpsdata.experts import EXPERT_TASKS, make_expert, run_episode
+from lpsdata.experts import EXPERT_TASKS, expert_gripper, make_expert, run_episode
 from lpsdata.imaging import resize_frames
 from lpsdata.schema import (
     ActionSpace,
@@ -132,7 +132,9 @@ _SID_RE = re.compile(r"/seed(-?\d+)/ep(\d+)$")
 
 def _check_same_env(spec: DatasetSpec, new: DatasetSpec) -> None:
     old_env, new_env = spec.provenance.get("env", {}), new.provenance.get("env", {})
-    for key in ("robot", "task", "control_freq", "horizon", "controller"):
+    for key in ("robot", "task", "gripper", "control_freq", "horizon", "controller"):
+        if key == "gripper" and key not in old_env:  # collected before the gripper was recorded: the robot's own
+            continue
         if old_env.get(key) != new_env.get(key):
             raise LpsError(
                 f"dataset {spec.name!r} was collected with {key}={old_env.get(key)!r}, this run has "
@@ -157,7 +159,9 @@ def collect_robosuite(
     workers: int = 1,
 ) -> dict[str, Any]:
     """Collect ``episodes`` scripted demos of ``task`` on ``robot`` into dataset ``dataset``
-    (default ``<task>_<robot>``) of the store at ``store_path`` (created if missing).
+    (default ``<task>_<robot>``) of the store at ``store_path`` (created if missing), with the
+    gripper the expert grasps with (:func:`lpsdata.experts.expert_gripper`: the robot's own but
+    for Can and Square on UR5e / Kinova3), recorded in ``provenance.env.gripper``.
 
     ``workers`` > 1 runs the episodes in that many simulator processes (the simulator is
     single-threaded); they are stored in index order, so the store is the same for any
@@ -186,7 +190,7 @@ def collect_robosuite(
     max_attempts = 3 * episodes + 10 if max_attempts is None else max_attempts
 
     env_kw = dict(robot=robot, task=task, cameras=cams, image_size=image_size, seed=seed, horizon=horizon,
-                  control_freq=control_freq)
+                  control_freq=control_freq, gripper=expert_gripper(task, robot))
     env = make_env(**env_kw)
     t0 = time.perf_counter()
     try:
@@ -387,9 +391,15 @@ def _env_description(f: Any, path: Path) -> dict[str, Any]:
         robots = robots[0]
     if not task or not robots:
         raise LpsError(f"{path}: the env args name no task or robot (env_name / robots)")
+    gripper = kw.get("gripper_types")
+    if isinstance(gripper, (list, tuple)):
+        if len(set(gripper)) > 1:
+            raise LpsError(f"{path}: env args name grippers {list(gripper)}; supported: one gripper on every arm")
+        gripper = gripper[0] if gripper else None
     return {
         "task": str(task), "robot": str(robots), "arms": arms, "control_freq": int(kw.get("control_freq", 20)),
         "horizon": kw.get("horizon"), "layout": layout, "env_kwargs": kw,
+        "gripper": None if gripper in (None, "default") else str(gripper),
     }
 
 
@@ -559,6 +569,7 @@ def read_robomimic(path: Path, name: str, info: dict[str, Any], cameras: Sequenc
             "robot": info["robot"], "task": info["task"], "cameras": cams, "image_size": list(size),
             "seed": 0, "horizon": int(kw.get("horizon") or 0) or DEFAULT_HORIZON.get(info["task"], 400),
             "control_freq": info["control_freq"], "controller": CONTROLLER_FROM_FILE, "render": {"origin": "top-left"},
+            **({"gripper": info["gripper"]} if info["gripper"] else {}),
         }
         spec = DatasetSpec(
             name=name, source=SOURCE_ROBOMIMIC, embodiment=info["robot"], task=info["task"],
@@ -623,7 +634,8 @@ def read_demo_hdf5(path: Path, name: str, info: dict[str, Any], cameras: Sequenc
                 raise LpsError(f"{path}: '{where}/states' has {states.shape[0]} rows, 'actions' has {actions.shape[0]}")
             _check_finite(actions, path, f"{where}/actions")
             _check_finite(states, path, f"{where}/states")
-        env = make_env(info["robot"], info["task"], cams, size, seed=0, control_freq=info["control_freq"])
+        env = make_env(info["robot"], info["task"], cams, size, seed=0, control_freq=info["control_freq"],
+                       gripper=info["gripper"])
         sdim = int(env.get_state().shape[0])
         for d in demos:
             if f["data"][d]["states"].shape[1] != sdim:

@@ -249,7 +249,7 @@ def rollout_run(
     env = make_env(
         robot=env_settings["robot"], task=env_settings["task"], cameras=list(policy.cameras),
         image_size=tuple(env_settings["image_size"]), seed=seed, horizon=max(steps, int(env_settings["horizon"])),
-        control_freq=env_settings["control_freq"],
+        control_freq=env_settings["control_freq"], gripper=env_settings.get("gripper"),
     )
     try:
         res = rollout_policy(policy, env, episodes, seed=seed, max_steps=steps, video_dir=video_dir)

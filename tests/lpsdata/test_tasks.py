@@ -106,11 +106,38 @@ def test_can_expert_succeeds_on_a_fixed_seed():
         assert r["success"] and r["length"] < env.horizon
 
 
+@pytest.mark.slow
+def test_can_expert_on_ur5e_grasps_with_the_robotiq_140():
+    """UR5e's own Robotiq 85 cannot close on the can: its expert needs the Robotiq 140, which the
+    env records (and a dataset's env is rebuilt with), and an env with the robot's own gripper
+    is refused by name."""
+    from types import SimpleNamespace
+
+    from lpsdata.experts import expert_gripper, make_expert, run_episode
+    from lpsdata.sim import episode_seed, make_env, make_env_from_dataset
+
+    assert expert_gripper("PickPlaceCan", "UR5e") == "Robotiq140Gripper" and expert_gripper("Lift", "UR5e") is None
+    with make_env("UR5e", "PickPlaceCan", cameras=()) as env:
+        assert env.gripper == "Robotiq85Gripper"
+        with pytest.raises(LpsError, match="grasps with Robotiq140Gripper, this env has Robotiq85Gripper"):
+            make_expert(env)
+    with make_env("UR5e", "PickPlaceCan", cameras=(), gripper="Robotiq140Gripper") as env:
+        assert env.gripper == env.settings["gripper"] == "Robotiq140Gripper"
+        s = episode_seed(0, 0)
+        r = run_episode(env, make_expert(env, np.random.default_rng([s, 1])), s)
+        assert r["success"] and r["length"] < env.horizon
+        spec = SimpleNamespace(name="PickPlaceCan_UR5e", provenance={"env": env.settings})
+    with make_env_from_dataset(spec, cameras=()) as again:
+        assert again.gripper == "Robotiq140Gripper"
+    with pytest.raises(LpsError, match="unknown gripper 'Robotiq99Gripper': robosuite's grippers are .*Robotiq140Gripper"):
+        make_env("UR5e", "PickPlaceCan", cameras=(), gripper="Robotiq99Gripper")
+
+
 def test_missing_experts_are_one_line_errors(tmp_path):
     from lpsdata.sources.robosuite import collect_robosuite
 
-    with pytest.raises(LpsError, match="no scripted expert for NutAssemblySquare/UR5e"):
-        collect_robosuite(tmp_path / "s.zarr", task="NutAssemblySquare", robot="UR5e", episodes=1, progress=False)
+    with pytest.raises(LpsError, match="no scripted expert for TwoArmTransport/UR5e"):
+        collect_robosuite(tmp_path / "s.zarr", task="TwoArmTransport", robot="UR5e", episodes=1, progress=False)
     with pytest.raises(LpsError, match="no scripted expert for TwoArmTransport/IIWA: robots with one are Panda"):
         collect_robosuite(tmp_path / "s.zarr", task="TwoArmTransport", robot="IIWA", episodes=1, progress=False)
     assert not (tmp_path / "s.zarr").exists()
@@ -211,3 +238,34 @@ def test_bimanual_action_round_trips_store_loader_stats_export(transport_env, tm
         again = b["back"].episode(1)
         for key in ("action", "proprio", "state", "image_robot0_eye_in_hand", "image_robot1_eye_in_hand"):
             np.testing.assert_array_equal(again[key], stored[key], err_msg=key)
+
+
+@pytest.mark.slow
+def test_the_gripper_goes_with_the_demos_through_the_store_and_robomimic(tmp_path):
+    """A Can demo collected on UR5e (with the Robotiq 140 its expert needs) records its gripper;
+    the robomimic export names it as robosuite.make's ``gripper_types`` and ingesting the file
+    back keeps it, so every env rebuilt from either dataset has that gripper."""
+    import h5py
+
+    from lpsdata.export import export_robomimic
+    from lpsdata.sim import make_env_from_dataset
+    from lpsdata.sources.robosuite import collect_robosuite, ingest_robosuite
+
+    path = tmp_path / "can.zarr"
+    r = collect_robosuite(path, task="PickPlaceCan", robot="UR5e", episodes=1, cameras=("agentview",), image_size=16,
+                          progress=False)
+    assert r["stored"] == 1
+    with Store.open(path) as s:
+        spec = s["PickPlaceCan_UR5e"].spec
+    assert spec.provenance["env"]["gripper"] == "Robotiq140Gripper"
+    out = tmp_path / "can.hdf5"
+    export_robomimic(path, "PickPlaceCan_UR5e", out)
+    with h5py.File(out) as f:
+        assert json.loads(f["data"].attrs["env_args"])["env_kwargs"]["gripper_types"] == "Robotiq140Gripper"
+    ingest_robosuite(out, tmp_path / "back.zarr", dataset="back", progress=False)
+    with Store.open(tmp_path / "back.zarr") as b:
+        back = b["back"].spec
+    assert back.provenance["env"]["gripper"] == "Robotiq140Gripper"
+    for sp in (spec, back):
+        with make_env_from_dataset(sp, cameras=()) as env:
+            assert env.gripper == "Robotiq140Gripper"
