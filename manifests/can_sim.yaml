@@ -1,11 +1,11 @@
 # -sim for PickPlaceCan: the paper's simulated cross-embodiment setting. The world model is
-# pretrained on robosuite PickPlaceCan demos of the other robots (IIWA; 100 each) with
+# pretrained on robosuite PickPlaceCan demos of the other robots (IIWA, UR5e, Kinova3; 100 each) with
 # optical flow of the wrist (eye-in-hand) camera as the action, then finetuned on 50 Panda
 # demos with the Panda's own normalized actions. The policy and the value function train on
 # the Panda demos.
 #
 # One command builds the store (store_recipe below: the same demos as
-#   for robot in IIWA; do
+#   for robot in IIWA UR5e Kinova3; do
 #     lps collect robosuite --store data/can_sim.zarr --task PickPlaceCan --robot $robot --episodes 100
 #   done
 #   lps collect robosuite --store data/can_sim.zarr --task PickPlaceCan --robot Panda --episodes 50
@@ -20,11 +20,11 @@
 # full), at PickPlaceCan's robomimic horizon (lpsdata.sim.EVAL_HORIZON), success as the
 # environment's own _check_success.
 #
-# The paper pretrains on the three other robots (IIWA, UR5e, Kinova3). UR5e and Kinova3 have
-# no Can expert: their Robotiq 85 grippers stop with the fingertips about 5.6 cm apart (the
-# gripper's linkage collides with itself in robosuite 1.5.2), wider than the 5 cm can
-# (lpsdata/experts.py). Until they have one, the world model pretrains on IIWA's flow only;
-# add the two datasets to data.pretrain and store_recipe.collect when they do.
+# Pretraining on the three other robots as the paper does (IIWA, UR5e, Kinova3). UR5e and
+# Kinova3 collect with the Robotiq 140 gripper (IIWA's) instead of their own Robotiq 85,
+# which stops with the fingertips ~5.6 cm apart in robosuite 1.5.2 and cannot close on the
+# 5 cm can (lpsdata.experts.EXPERT_GRIPPERS; the store records it in provenance.env.gripper);
+# expert success per pair: benchmarks/results/expert_success.json.
 name: can_sim
 store: data/can_sim.zarr
 preset: small
@@ -32,6 +32,8 @@ seed: 0
 data:
   pretrain:
     - {dataset: PickPlaceCan_IIWA, weight: 1.0}
+    - {dataset: PickPlaceCan_UR5e, weight: 1.0}
+    - {dataset: PickPlaceCan_Kinova3, weight: 1.0}
   target: PickPlaceCan_Panda
   heldout_episodes: 0
   camera: robot0_eye_in_hand
@@ -55,6 +57,8 @@ train_seeds: [0, 1, 2]
 store_recipe:
   collect:
     - {task: PickPlaceCan, robot: IIWA, episodes: 100, image_size: 84, seed: 0}
+    - {task: PickPlaceCan, robot: UR5e, episodes: 100, image_size: 84, seed: 0}
+    - {task: PickPlaceCan, robot: Kinova3, episodes: 100, image_size: 84, seed: 0}
     - {task: PickPlaceCan, robot: Panda, episodes: 50, image_size: 84, seed: 0}
   flow:
     - {camera: robot0_eye_in_hand, method: dis-medium}

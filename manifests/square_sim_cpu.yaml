@@ -9,11 +9,11 @@
 # as Lift's (benchmarks/results/expert_success.json), and a failed rollout runs the whole
 # horizon.
 #
-# The paper pretrains on the three other robots (IIWA, UR5e, Kinova3). UR5e and Kinova3 have
-# no Square expert: their Robotiq 85 grippers stop with the fingertips about 5.6 cm apart,
-# wider than the nut's 3.2 cm handle (lpsdata/experts.py). Until they have one, the world
-# model pretrains on IIWA's flow only; add the two datasets to data.pretrain and
-# store_recipe.collect when they do.
+# Pretraining on the three other robots as the paper does (IIWA, UR5e, Kinova3). UR5e and
+# Kinova3 collect with the Robotiq 140 gripper (IIWA's) instead of their own Robotiq 85,
+# which stops with the fingertips ~5.6 cm apart in robosuite 1.5.2 and cannot close on the
+# nut's 3.2 cm handle (lpsdata.experts.EXPERT_GRIPPERS; the store records it in provenance.env.gripper);
+# expert success per pair: benchmarks/results/expert_success.json.
 name: square_sim_cpu
 store: data/square_sim.zarr
 preset: small
@@ -21,6 +21,8 @@ seed: 0
 data:
   pretrain:
     - {dataset: NutAssemblySquare_IIWA, weight: 1.0}
+    - {dataset: NutAssemblySquare_UR5e, weight: 1.0}
+    - {dataset: NutAssemblySquare_Kinova3, weight: 1.0}
   target: NutAssemblySquare_Panda
   heldout_episodes: 0
   camera: robot0_eye_in_hand
@@ -83,6 +85,8 @@ train_seeds: [0, 1, 2]
 store_recipe:
   collect:
     - {task: NutAssemblySquare, robot: IIWA, episodes: 100, image_size: 84, seed: 0}
+    - {task: NutAssemblySquare, robot: UR5e, episodes: 100, image_size: 84, seed: 0}
+    - {task: NutAssemblySquare, robot: Kinova3, episodes: 100, image_size: 84, seed: 0}
     - {task: NutAssemblySquare, robot: Panda, episodes: 50, image_size: 84, seed: 0}
   flow:
     - {camera: robot0_eye_in_hand, method: dis-medium}
