@@ -70,7 +70,8 @@ def test_the_levers_grid_reuses_the_table_runs_and_never_its_test_evaluations():
         assert (cfg.store, cfg.data.camera, cfg.data.policy_cameras, cfg.world_model, cfg.pretrain, cfg.finetune, cfg.policy) == (
             row30.store, row30.data.camera, row30.data.policy_cameras, row30.world_model, row30.pretrain, row30.finetune,
             row30.policy)
-        assert (cfg.value.steps, cfg.value.units, cfg.value.horizon) == (row30.value.steps, row30.value.units, row30.value.horizon)
+        assert (cfg.value.units, cfg.value.horizon) == (row30.value.units, row30.value.horizon)
+        assert cfg.value.steps == row30.value.steps or "value.steps=4000" in v.set  # the longer value is a lever
         if cfg.data.target_episodes == 30:
             assert cfg.run_dir("policy") == row30.run_dir("policy") and cfg.run_dir("finetune") == row30.run_dir("finetune")
     # the 10-demo levers steer the 10-demo row's policy and world model; a row that changes only
