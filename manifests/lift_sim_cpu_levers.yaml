@@ -128,11 +128,11 @@ grid:
   # The paper's levers at 10 demos, on the trained runs of the 10-demo row (only the values of
   # the last two rows train): fewer plans per decision (the value's argmax over 16 plans picks
   # the spread's extreme, benchmarks/results/lift_sim_cpu_levers/steering_choice_10demos.json),
-  # replanning every 4 steps instead of 8, the value trained 8x longer (at 500 steps its loss
-  # had not come down: 24 at step 50, 47 at step 500, value_metrics_30demos_penalty10.jsonl; the
-  # small preset trains it 2000 steps at batch 32, the paper 20000 at 64), and a value trained
-  # on 8 policy plans per window (value.plans) with the x10 penalty, so that it sees the spread
-  # it ranks.
+  # replanning every 4 steps instead of 8, a value trained on 8 policy plans per window
+  # (value.plans) with the x10 penalty, so that it sees the spread it ranks, and the value
+  # trained 8x longer (at 500 steps its loss had not come down: 24 at step 50, 47 at step 500,
+  # value_metrics_30demos_penalty10.jsonl; at 30 demos a value 4x longer fitted its targets and
+  # still chose without signal, README; the paper trains it 20000 steps at batch 64).
   - label: "10 demos"
     set: ["name=lift_sim_cpu_10_plans4", "data.target_episodes=10", "eval.num_plans=4",
           "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_10/policy",
@@ -146,14 +146,14 @@ grid:
     methods: [lps]
     names: {lps: "LPS-sim*, replan every 4 steps"}
   - label: "10 demos"
-    set: ["name=lift_sim_cpu_10_value4k", "data.target_episodes=10", "value.steps=4000",
-          "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_10/policy",
-          "stage_dirs.finetune=runs/lift_sim_cpu_10/finetune"]
-    methods: [lps]
-    names: {lps: "LPS-sim*, value 4000 steps"}
-  - label: "10 demos"
     set: ["name=lift_sim_cpu_10_plans8_penalty10", "data.target_episodes=10", "value.penalty_scale=10", "value.plans=8",
           "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_10/policy",
           "stage_dirs.finetune=runs/lift_sim_cpu_10/finetune"]
     methods: [lps]
     names: {lps: "LPS-sim*, penalty x10, 8 plans per window"}
+  - label: "10 demos"
+    set: ["name=lift_sim_cpu_10_value4k", "data.target_episodes=10", "value.steps=4000",
+          "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_10/policy",
+          "stage_dirs.finetune=runs/lift_sim_cpu_10/finetune"]
+    methods: [lps]
+    names: {lps: "LPS-sim*, value 4000 steps"}
