@@ -21,7 +21,7 @@ Square         Panda, IIWA, UR5e*, Kinova3*        approach the handle, descend,
                                                    carry over the peg turning the nut square
                                                    to it (closed loop on the nut), lower,
                                                    release, retreat
-Transport      Panda (both arms)                   arm 0: lid off the start bin, hammer out
+Transport      Panda, UR5e* (both arms)            arm 0: lid off the start bin, hammer out
                                                    of it, held out over the gap; arm 1: trash
                                                    into the trash bin, takes the hammer, into
                                                    the target bin (the arms wait for each
@@ -30,10 +30,11 @@ Transport      Panda (both arms)                   arm 0: lid off the start bin,
 =============  ==================================  ========================================
 
 (Square: ``NutAssemblySquare``; Transport: ``TwoArmTransport``, 14-D action, one expert per
-arm.) * with the Robotiq 140 gripper (:data:`EXPERT_GRIPPERS`): UR5e's and Kinova3's own
-Robotiq 85 stops with the fingertips ~5.6 cm apart in robosuite 1.5.2 (its linkage collides
-with itself), wider than the 5 cm can and the nut's 3.2 cm handle. Transport has only Panda so
-far.
+arm.) * with a gripper other than the robot's own (:data:`EXPERT_GRIPPERS`): for Can and
+Square the Robotiq 140, as UR5e's and Kinova3's own Robotiq 85 stops with the fingertips
+~5.6 cm apart in robosuite 1.5.2 (its linkage collides with itself), wider than the 5 cm can
+and the nut's 3.2 cm handle; for Transport the Panda gripper, which closes on the hammer's
+handle on the bin's floor.
 
 Grippers (:data:`GRIPPERS`, by robosuite gripper class): Panda's parallel jaw grasps the cube
 across two faces; the Robotiq 85 (UR5e, Kinova3) slips on faces and holds the cube across its
@@ -68,7 +69,7 @@ EXPERT_TASKS = {
     # fingertips stand 7 cm to each side of the grip site with their lower ends at its height
     # and their pads 3 cm above it, so the fingertips reach the floor before the pads are low
     # enough to close around a 3 cm handle.
-    "TwoArmTransport": ("Panda",),
+    "TwoArmTransport": ("Panda", "UR5e"),
 }
 
 EXPERT_GRIPPERS = {
@@ -80,6 +81,11 @@ EXPERT_GRIPPERS = {
     ("PickPlaceCan", "Kinova3"): "Robotiq140Gripper",
     ("NutAssemblySquare", "UR5e"): "Robotiq140Gripper",
     ("NutAssemblySquare", "Kinova3"): "Robotiq140Gripper",
+    # Transport's hammer handle lies on the start bin's floor: the Robotiq 140 (see
+    # TwoArmTransport in EXPERT_TASKS) and the Robotiq 85 reach the floor with their fingertips
+    # before their pads are low enough to close on it. UR5e arms grasp with the Panda gripper
+    # (2 of 2 first episodes; with it IIWA did 1 of 2, Kinova3 0 of 2: not yet experts).
+    ("TwoArmTransport", "UR5e"): "PandaGripper",
 }
 """The gripper an expert of (task, robot) needs where it is not the robot's own."""
 

@@ -1,16 +1,17 @@
 # -sim for TwoArmTransport: the paper's simulated cross-embodiment setting. The world model is
-# pretrained on robosuite TwoArmTransport demos of the other robots (IIWA, UR5e, Kinova3; 100 each) with
+# pretrained on robosuite TwoArmTransport demos of the other robots (UR5e so far; 100 demos) with
 # optical flow of the wrist (eye-in-hand) camera as the action, then finetuned on 50 Panda
 # demos with the Panda's own normalized actions. The policy and the value function train on
 # the Panda demos.
 #
-# Build the store by hand (no store_recipe: there is no scripted expert to collect with):
-#   for robot in IIWA UR5e Kinova3 Panda; do
-#     lps ingest robosuite <robomimic-layout TwoArmTransport HDF5 of $robot> --store data/transport_sim.zarr --dataset TwoArmTransport_$robot
-#   done
+# One command builds the store (store_recipe below: the same demos as
+#   lps collect robosuite --store data/transport_sim.zarr --task TwoArmTransport --robot UR5e --episodes 100
+#   lps collect robosuite --store data/transport_sim.zarr --task TwoArmTransport --robot Panda --episodes 50
 #   lps flow compute --store data/transport_sim.zarr --camera robot0_eye_in_hand
 #   lps stats data/transport_sim.zarr
-# then `lps experiment manifests/transport_sim.yaml`.
+# ), trains and evaluates the grid below:
+#
+#   lps experiment manifests/transport_sim.yaml
 #
 # (`lps train stage=all manifest=manifests/transport_sim.yaml` trains one run on a built store.)
 # The evaluation protocol is lift_sim.yaml's (DESIGN.md; lift_sim_cpu.yaml describes it in
@@ -21,17 +22,21 @@
 # a 14-D action (arm 0's seven numbers, then arm 1's: robot0_dx ... robot0_gripper,
 # robot1_dx ... robot1_gripper), proprio arm 0's block then arm 1's. The world model sees
 # arm 0's wrist camera; robot1_eye_in_hand, shouldercamera0/1 and agentview are the other
-# cameras. No scripted Transport expert exists yet (lpsdata/experts.py), so this manifest has
-# no store_recipe and `lps collect robosuite --task TwoArmTransport` refuses.
+# cameras.
+#
+# Scripted experts (lpsdata/experts.py): Panda, and UR5e with the Panda gripper (the Robotiq
+# grippers reach the bin's floor with their fingertips before their pads close on the hammer's
+# handle). IIWA and Kinova3 have none yet, so the world model pretrains on UR5e's flow only
+# (store_recipe below collects it); add TwoArmTransport_IIWA / _Kinova3 to data.pretrain and
+# store_recipe.collect when they do. A Transport demo is ~580 steps (expert_transport.json):
+# collecting the store's 150 demos takes hours on two cores.
 name: transport_sim
 store: data/transport_sim.zarr
 preset: small
 seed: 0
 data:
   pretrain:
-    - {dataset: TwoArmTransport_IIWA, weight: 1.0}
     - {dataset: TwoArmTransport_UR5e, weight: 1.0}
-    - {dataset: TwoArmTransport_Kinova3, weight: 1.0}
   target: TwoArmTransport_Panda
   heldout_episodes: 0
   camera: robot0_eye_in_hand

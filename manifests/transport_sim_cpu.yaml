@@ -13,17 +13,21 @@
 # a 14-D action (arm 0's seven numbers, then arm 1's: robot0_dx ... robot0_gripper,
 # robot1_dx ... robot1_gripper), proprio arm 0's block then arm 1's. The world model sees
 # arm 0's wrist camera; robot1_eye_in_hand, shouldercamera0/1 and agentview are the other
-# cameras. No scripted Transport expert exists yet (lpsdata/experts.py), so this manifest has
-# no store_recipe and `lps collect robosuite --task TwoArmTransport` refuses.
+# cameras.
+#
+# Scripted experts (lpsdata/experts.py): Panda, and UR5e with the Panda gripper (the Robotiq
+# grippers reach the bin's floor with their fingertips before their pads close on the hammer's
+# handle). IIWA and Kinova3 have none yet, so the world model pretrains on UR5e's flow only
+# (store_recipe below collects it); add TwoArmTransport_IIWA / _Kinova3 to data.pretrain and
+# store_recipe.collect when they do. A Transport demo is ~580 steps (expert_transport.json):
+# collecting the store's 150 demos takes hours on two cores.
 name: transport_sim_cpu
 store: data/transport_sim.zarr
 preset: small
 seed: 0
 data:
   pretrain:
-    - {dataset: TwoArmTransport_IIWA, weight: 1.0}
     - {dataset: TwoArmTransport_UR5e, weight: 1.0}
-    - {dataset: TwoArmTransport_Kinova3, weight: 1.0}
   target: TwoArmTransport_Panda
   heldout_episodes: 0
   camera: robot0_eye_in_hand
@@ -83,6 +87,13 @@ eval:
   execute_steps: 8
   videos: 1
 train_seeds: [0, 1, 2]
+store_recipe:
+  collect:
+    - {task: TwoArmTransport, robot: UR5e, episodes: 100, image_size: 84, seed: 0, workers: 2}
+    - {task: TwoArmTransport, robot: Panda, episodes: 50, image_size: 84, seed: 0, workers: 2}
+  flow:
+    - {camera: robot0_eye_in_hand, method: dis-medium}
+  stats: true
 grid:
   - label: "30 demos"
     set: ["name=transport_sim_cpu_30", "data.target_episodes=30", "stage_dirs.pretrain=runs/transport_sim_cpu/pretrain"]

@@ -136,21 +136,22 @@ def test_can_expert_on_ur5e_grasps_with_the_robotiq_140():
 def test_missing_experts_are_one_line_errors(tmp_path):
     from lpsdata.sources.robosuite import collect_robosuite
 
-    with pytest.raises(LpsError, match="no scripted expert for TwoArmTransport/UR5e"):
-        collect_robosuite(tmp_path / "s.zarr", task="TwoArmTransport", robot="UR5e", episodes=1, progress=False)
-    with pytest.raises(LpsError, match="no scripted expert for TwoArmTransport/IIWA: robots with one are Panda"):
+    with pytest.raises(LpsError, match="no scripted expert for TwoArmTransport/Kinova3"):
+        collect_robosuite(tmp_path / "s.zarr", task="TwoArmTransport", robot="Kinova3", episodes=1, progress=False)
+    with pytest.raises(LpsError, match="no scripted expert for TwoArmTransport/IIWA: robots with one are Panda, UR5e"):
         collect_robosuite(tmp_path / "s.zarr", task="TwoArmTransport", robot="IIWA", episodes=1, progress=False)
     assert not (tmp_path / "s.zarr").exists()
 
 
-def test_transport_expert_lifts_the_lid_and_the_trash_at_once():
+@pytest.mark.parametrize("robot", ["Panda", "UR5e"])
+def test_transport_expert_lifts_the_lid_and_the_trash_at_once(robot):
     """The first 110 steps of a Transport episode: arm 0 has the lid off the start bin and arm 1
     the trash out of the target bin's floor, both driven by one 14-D action (no cameras: the
-    expert reads privileged poses)."""
-    from lpsdata.experts import make_expert
+    expert reads privileged poses). UR5e arms carry the Panda gripper their expert needs."""
+    from lpsdata.experts import expert_gripper, make_expert
     from lpsdata.sim import episode_seed, make_env
 
-    env = make_env("Panda", "TwoArmTransport", cameras=(), seed=0, horizon=700)
+    env = make_env(robot, "TwoArmTransport", cameras=(), seed=0, horizon=700, gripper=expert_gripper("TwoArmTransport", robot))
     s = episode_seed(0, 0)
     expert = make_expert(env, np.random.default_rng([s, 1]))
     env.reset(s)
