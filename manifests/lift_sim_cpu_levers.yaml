@@ -8,7 +8,8 @@
 #   expert's and the policy's imagined states (the 30-demo rows, first: they train a value only);
 # - fewer demos (10, then 5), where BC is far from its ceiling and there is room for steering to
 #   help (the 10-demo policy of training seed 2 still reaches 95% of 20 dev episodes at step 6000
-#   of its selection curve, 35% at step 1000: so the 5-demo rows).
+#   of its selection curve, 35% at step 1000: so the 5-demo rows);
+# - at 5 demos, the paper's levers of the planner and of the value's training (the last rows).
 #
 #   lps experiment manifests/lift_sim_cpu_levers.yaml
 #
@@ -125,35 +126,37 @@ grid:
     set: ["name=lift_sim_cpu_5", "data.target_episodes=5", "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain"]
     methods: [bc, lps]
     names: {lps: "LPS-sim*"}
-  # The paper's levers at 10 demos, on the trained runs of the 10-demo row (only the values of
-  # the last two rows train): fewer plans per decision (the value's argmax over 16 plans picks
-  # the spread's extreme, benchmarks/results/lift_sim_cpu_levers/steering_choice_10demos.json),
-  # replanning every 4 steps instead of 8, a value trained on 8 policy plans per window
-  # (value.plans) with the x10 penalty, so that it sees the spread it ranks, and the value
-  # trained 8x longer (at 500 steps its loss had not come down: 24 at step 50, 47 at step 500,
+  # The paper's levers at 5 demos, where BC is far from its ceiling (58% of the 50 dev
+  # episodes, LPS-sim* 54%: -4 [-22, +14], 10 LPS-only and 12 BC-only episodes), on the trained
+  # runs of the 5-demo row (only the values of the last two rows train): fewer plans per
+  # decision (the value's argmax over 16 plans picks the spread's extreme,
+  # benchmarks/results/lift_sim_cpu_levers/steering_choice_*demos.json), replanning every 4
+  # steps instead of 8, a value trained on 8 policy plans per window (value.plans) with the x10
+  # penalty, so that it sees the spread it ranks, and the value trained 8x longer (at 500 steps
+  # its loss had not come down: 24 at step 50, 47 at step 500,
   # value_metrics_30demos_penalty10.jsonl; at 30 demos a value 4x longer fitted its targets and
   # still chose without signal, README; the paper trains it 20000 steps at batch 64).
-  - label: "10 demos"
-    set: ["name=lift_sim_cpu_10_plans4", "data.target_episodes=10", "eval.num_plans=4",
-          "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_10/policy",
-          "stage_dirs.finetune=runs/lift_sim_cpu_10/finetune", "stage_dirs.value=runs/lift_sim_cpu_10/value"]
+  - label: "5 demos"
+    set: ["name=lift_sim_cpu_5_plans4", "data.target_episodes=5", "eval.num_plans=4",
+          "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_5/policy",
+          "stage_dirs.finetune=runs/lift_sim_cpu_5/finetune", "stage_dirs.value=runs/lift_sim_cpu_5/value"]
     methods: [lps]
     names: {lps: "LPS-sim*, 4 plans"}
-  - label: "10 demos"
-    set: ["name=lift_sim_cpu_10_replan4", "data.target_episodes=10", "eval.execute_steps=4",
-          "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_10/policy",
-          "stage_dirs.finetune=runs/lift_sim_cpu_10/finetune", "stage_dirs.value=runs/lift_sim_cpu_10/value"]
+  - label: "5 demos"
+    set: ["name=lift_sim_cpu_5_replan4", "data.target_episodes=5", "eval.execute_steps=4",
+          "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_5/policy",
+          "stage_dirs.finetune=runs/lift_sim_cpu_5/finetune", "stage_dirs.value=runs/lift_sim_cpu_5/value"]
     methods: [lps]
     names: {lps: "LPS-sim*, replan every 4 steps"}
-  - label: "10 demos"
-    set: ["name=lift_sim_cpu_10_plans8_penalty10", "data.target_episodes=10", "value.penalty_scale=10", "value.plans=8",
-          "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_10/policy",
-          "stage_dirs.finetune=runs/lift_sim_cpu_10/finetune"]
+  - label: "5 demos"
+    set: ["name=lift_sim_cpu_5_plans8_penalty10", "data.target_episodes=5", "value.penalty_scale=10", "value.plans=8",
+          "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_5/policy",
+          "stage_dirs.finetune=runs/lift_sim_cpu_5/finetune"]
     methods: [lps]
     names: {lps: "LPS-sim*, penalty x10, 8 plans per window"}
-  - label: "10 demos"
-    set: ["name=lift_sim_cpu_10_value4k", "data.target_episodes=10", "value.steps=4000",
-          "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_10/policy",
-          "stage_dirs.finetune=runs/lift_sim_cpu_10/finetune"]
+  - label: "5 demos"
+    set: ["name=lift_sim_cpu_5_value4k", "data.target_episodes=5", "value.steps=4000",
+          "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_5/policy",
+          "stage_dirs.finetune=runs/lift_sim_cpu_5/finetune"]
     methods: [lps]
     names: {lps: "LPS-sim*, value 4000 steps"}

@@ -74,18 +74,18 @@ def test_the_levers_grid_reuses_the_table_runs_and_never_its_test_evaluations():
         assert cfg.value.steps == row30.value.steps or "value.steps=4000" in v.set  # the longer value is a lever
         if cfg.data.target_episodes == 30:
             assert cfg.run_dir("policy") == row30.run_dir("policy") and cfg.run_dir("finetune") == row30.run_dir("finetune")
-    # the 10-demo levers steer the 10-demo row's policy and world model; a row that changes only
+    # the 5-demo levers steer the 5-demo row's policy and world model; a row that changes only
     # the planner also scores with its value
-    row10 = next(load_config(root / "lift_sim_cpu_levers.yaml", v.set) for v in levers.grid if "name=lift_sim_cpu_10" in v.set)
-    levers10 = [load_config(root / "lift_sim_cpu_levers.yaml", v.set) for v in levers.grid
-                if "data.target_episodes=10" in v.set and "name=lift_sim_cpu_10" not in v.set]
-    assert len(levers10) >= 4
-    for cfg in levers10:
-        assert cfg.run_dir("policy") == row10.run_dir("policy") and cfg.run_dir("finetune") == row10.run_dir("finetune")
-        if cfg.value == row10.value:
-            assert cfg.run_dir("value") == row10.run_dir("value") and cfg.eval != row10.eval
+    row5 = next(load_config(root / "lift_sim_cpu_levers.yaml", v.set) for v in levers.grid if "name=lift_sim_cpu_5" in v.set)
+    levers5 = [load_config(root / "lift_sim_cpu_levers.yaml", v.set) for v in levers.grid
+               if "data.target_episodes=5" in v.set and "name=lift_sim_cpu_5" not in v.set]
+    assert len(levers5) >= 4
+    for cfg in levers5:
+        assert cfg.run_dir("policy") == row5.run_dir("policy") and cfg.run_dir("finetune") == row5.run_dir("finetune")
+        if cfg.value == row5.value:
+            assert cfg.run_dir("value") == row5.run_dir("value") and cfg.eval != row5.eval
         else:
-            assert cfg.run_dir("value") != row10.run_dir("value")
+            assert cfg.run_dir("value") != row5.run_dir("value")
 
 
 def test_the_pretraining_action_grid_differs_from_the_table_in_the_action_alone():
