@@ -67,6 +67,25 @@ def test_quickstart_chain_writes_every_artifact(quickstart):
     assert run_stage("value", cfg)[0] == runs / "value" and (runs / "value" / "done").stat().st_mtime == mtime
 
 
+def test_value_stage_trains_on_several_plans_per_window(tmp_path, quickstart):
+    """``value.plans=2``: the value stage samples two plans per expert window from the
+    quickstart's policy, and its config and metrics say so."""
+    from lpstrain.config import load_config
+    from lpstrain.stages import run_stage
+
+    root, _, _ = quickstart
+    qs = root / "qs" / "runs" / "qs"
+    cfg = load_config(root / "tiny.yaml", [f"store={root / 'qs' / 'store.zarr'}", f"runs_dir={tmp_path}", "name=plans2",
+                                           f"stage_dirs.policy={qs / 'policy'}", f"stage_dirs.finetune={qs / 'finetune'}",
+                                           "value.plans=2"])
+    out = run_stage("value", cfg)[0]
+    assert out == tmp_path / "plans2" / "value" and (out / "done").is_file()
+    assert json.loads((out / "config.json").read_text())["value"]["plans"] == 2
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    last = [r for r in rows if "value/penalty" in r][-1]
+    assert last["value/penalty"] <= 0 and -1 <= last["value/cos_sim"] <= 1
+
+
 def test_experiment_grid_reuses_stages_and_writes_one_table(tmp_path, quickstart):
     from lpstrain.experiment import run_experiment
 
