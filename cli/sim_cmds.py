@@ -30,7 +30,12 @@ def collect_robosuite_cmd(
     workers: int = typer.Option(1, "--workers", "-j", help="Simulator processes (the simulator is single-threaded: up to one per core). The store is the same for any number."),
     quiet: bool = quiet_option(),
 ) -> None:
-    """Collect scripted expert demos in robosuite (resumable: re-run the same command after a kill)."""
+    """Collect scripted expert demos in robosuite (resumable: re-run the same command after a kill).
+
+    Scripted experts: Lift on Panda, IIWA, UR5e, Kinova3; PickPlaceCan and NutAssemblySquare on
+    Panda, IIWA, UR5e, Kinova3 (UR5e and Kinova3 with the Robotiq 140 gripper, put on for them);
+    TwoArmTransport on Panda, UR5e (UR5e with the Panda gripper). The store records the gripper.
+    """
     from lpsdata.sources.robosuite import collect_robosuite  # not at the top: start-up time of lps --help
 
     r = collect_robosuite(

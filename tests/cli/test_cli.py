@@ -37,6 +37,19 @@ def test_help_lists_the_command_groups():
         assert group in out
 
 
+def test_collect_help_names_every_expert_pair_and_its_gripper():
+    """``lps collect robosuite --help`` lists the pairs lpsdata.experts has, and the grippers."""
+    from lpsdata.experts import EXPERT_GRIPPERS, EXPERT_TASKS
+
+    out = " ".join(lps("collect", "robosuite", "--help").stdout.split())
+    for task, robots in EXPERT_TASKS.items():
+        assert f"{task} on" in out or f"{task} and" in out, task
+        clause = out[out.index(task):].split(";")[0].split(". ")[0]  # up to the next pair's list
+        assert all(r in clause for r in robots), (task, robots, clause)
+    for gripper in set(EXPERT_GRIPPERS.values()):
+        assert gripper.replace("Robotiq140Gripper", "Robotiq 140").replace("PandaGripper", "Panda gripper") in out
+
+
 def test_info_json_reports_two_datasets(tmp_path):
     a = make_spec("a", cameras=("agentview", "wrist"), image_size=16, action_dim=7)
     b = make_spec("b", cameras=("front",), image_size=(24, 32), action_dim=2)
