@@ -430,6 +430,10 @@ class NutAssemblySquareExpert(_Phased):
     # handle to a side, the hand is beside the nut and stalls 4 cm short of the peg (1 of 4
     # episodes placed it); with the handle pointing back the hand is 6 cm behind the nut.
     HANDLE_BACK = ("Kinova3",)
+    # The nut swings in the Robotiq 140's grasp during the pause over the peg (UR5e, episode 31:
+    # 1.2 cm in 7 steps): these arms line the nut up again over the peg, position and turn,
+    # before they lower it.
+    REALIGN = ("UR5e", "Kinova3")
 
     def handle_yaws(self) -> tuple[float, ...]:
         """The nut yaws the carry may turn it to: its handle pointing back at the robot, or to a
@@ -516,6 +520,12 @@ class NutAssemblySquareExpert(_Phased):
         phases += [self.move(nut_goal(carry_dz), square_yaw, 1.0, tol=0.02, max_steps=120)]
         phases += [self.move(nut_goal(above_dz), square_yaw, 1.0, tol=0.004, max_steps=80)]
         phases += self.pause_phase(1.0)
+        if self.env.robot in self.REALIGN:
+            def aligned() -> bool:  # over the peg (3 mm) and square to it (0.03 rad)
+                pos, ny = self.nut()
+                turn = min(abs(_wrap(c - ny, 2 * np.pi)) for c in self.handle_yaws())
+                return bool(np.linalg.norm(pos[:2] - (peg[:2] + aim)) < 0.003 and turn < 0.03)
+            phases += [self.move(nut_goal(above_dz), square_yaw, 1.0, tol=0.004, max_steps=60, until=aligned)]
         phases += [self.move(nut_goal(release_dz), square_yaw, 1.0, tol=0.006, max_steps=60)]
         # open fully before backing off: half-open fingers drag the nut back up the peg
         phases += [{"kind": "gripper", "steps": int(r.integers(12, 18)), "target": lambda: self.eef_pos(),
