@@ -431,9 +431,10 @@ class NutAssemblySquareExpert(_Phased):
     # episodes placed it); with the handle pointing back the hand is 6 cm behind the nut.
     HANDLE_BACK = ("Kinova3",)
     # The nut swings in the Robotiq 140's grasp during the pause over the peg (UR5e, episode 31:
-    # 1.2 cm in 7 steps): these arms line the nut up again over the peg, position and turn,
-    # before they lower it.
-    REALIGN = ("UR5e", "Kinova3")
+    # 1.2 cm in 7 steps) and then rests on the peg's top: these arms line the nut up again over
+    # the peg, position and turn, before they lower it (50 episodes: IIWA 43 -> 47, UR5e
+    # 43 -> 45, Kinova3 41 -> 49).
+    REALIGN = ("IIWA", "UR5e", "Kinova3")
 
     def handle_yaws(self) -> tuple[float, ...]:
         """The nut yaws the carry may turn it to: its handle pointing back at the robot, or to a
