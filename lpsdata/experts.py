@@ -84,7 +84,7 @@ EXPERT_GRIPPERS = {
     # Transport's hammer handle lies on the start bin's floor: the Robotiq 140 (see
     # TwoArmTransport in EXPERT_TASKS) and the Robotiq 85 reach the floor with their fingertips
     # before their pads are low enough to close on it. UR5e arms grasp with the Panda gripper
-    # (2 of 2 first episodes; with it IIWA did 1 of 2, Kinova3 0 of 2: not yet experts).
+    # (20 of 20 episodes; with it IIWA did 1 of 2, Kinova3 0 of 2: not yet experts).
     ("TwoArmTransport", "UR5e"): "PandaGripper",
 }
 """The gripper an expert of (task, robot) needs where it is not the robot's own."""
