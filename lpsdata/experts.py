@@ -491,13 +491,15 @@ class NutAssemblySquareExpert(_Phased):
                 return self.eef_pos() + (goal - pos)
             return target
 
-        def square_yaw() -> float:
-            # Turn the nut square to the peg, its handle pointing back or sideways: with the
-            # handle on the far side the hand would have to reach past the peg, at the edge of
-            # the arms' workspace.
+        def square_turn() -> float:
+            # The nut's turn to square with the peg, its handle pointing back or sideways: with
+            # the handle on the far side the hand would have to reach past the peg, at the edge
+            # of the arms' workspace.
             _, ny = self.nut()
-            turn = min((_wrap(c - ny, 2 * np.pi) for c in self.handle_yaws()), key=abs)
-            return self.eef_yaw() + turn
+            return min((_wrap(c - ny, 2 * np.pi) for c in self.handle_yaws()), key=abs)
+
+        def square_yaw() -> float:
+            return self.eef_yaw() + square_turn()
 
         def lifted() -> np.ndarray:
             return np.r_[grasp()[:2], table_z + carry_dz + offset[2]]
@@ -523,9 +525,8 @@ class NutAssemblySquareExpert(_Phased):
         phases += self.pause_phase(1.0)
         if self.env.robot in self.REALIGN:
             def aligned() -> bool:  # over the peg (3 mm) and square to it (0.03 rad)
-                pos, ny = self.nut()
-                turn = min(abs(_wrap(c - ny, 2 * np.pi)) for c in self.handle_yaws())
-                return bool(np.linalg.norm(pos[:2] - (peg[:2] + aim)) < 0.003 and turn < 0.03)
+                pos, _ = self.nut()
+                return bool(np.linalg.norm(pos[:2] - (peg[:2] + aim)) < 0.003 and abs(square_turn()) < 0.03)
             phases += [self.move(nut_goal(above_dz), square_yaw, 1.0, tol=0.004, max_steps=60, until=aligned)]
         phases += [self.move(nut_goal(release_dz), square_yaw, 1.0, tol=0.006, max_steps=60)]
         # open fully before backing off: half-open fingers drag the nut back up the peg

@@ -655,9 +655,12 @@ def _complete(ds: Dataset, cam: str, record: dict[str, Any], overwrite: bool) ->
     if overwrite or old is None or not _same_settings(old, record) or not ds.has(flow_key(cam)):
         return False
     a = ds.array(flow_key(cam))
-    h, w = ds.spec.image_size
-    return (a.shape[1:] == (h, w, 2) and str(a.dtype) == record["dtype"] and a.shape[0] >= ds.num_frames
-            and bool(flow_done(ds, cam).all()))
+    return _fits(ds, a, record) and a.shape[0] >= ds.num_frames and bool(flow_done(ds, cam).all())
+
+
+def _fits(ds: Dataset, a: Any, record: dict[str, Any]) -> bool:
+    """Whether a stored ``flow_<cam>`` array has the dataset's image size and ``record``'s dtype."""
+    return a.shape[1:] == (*ds.spec.image_size, 2) and str(a.dtype) == record["dtype"]
 
 
 def _prepare(ds: Dataset, cam: str, record: dict[str, Any], overwrite: bool) -> np.ndarray:
@@ -671,11 +674,9 @@ def _prepare(ds: Dataset, cam: str, record: dict[str, Any], overwrite: bool) -> 
         # the flags go first: a kill after this point leaves nothing counted as done
         ds.delete_array(done_key)
         ds.delete_array(key)
-    if ds.has(key):
-        a = ds.array(key)
-        if a.shape[1:] != (h, w, 2) or str(a.dtype) != record["dtype"]:
-            ds.delete_array(done_key)
-            ds.delete_array(key)
+    if ds.has(key) and not _fits(ds, ds.array(key), record):
+        ds.delete_array(done_key)
+        ds.delete_array(key)
     a = ds.create_frame_array(key, (h, w, 2), record["dtype"])
     if a.shape[0] < ds.num_frames:  # the dataset grew since the last run
         ds.resize_array(key, ds.num_frames)
