@@ -154,7 +154,9 @@ def main() -> None:
     ap.add_argument("--execute", type=int, default=16, help="lps: steps executed per plan (eval.execute_steps)")
     ap.add_argument("--preset", default="small")
     ap.add_argument("--robot", default="Panda")
-    ap.add_argument("--threads", type=int, default=1, help="torch threads of the sequential and batched loops' policy")
+    ap.add_argument("--threads", type=int, default=os.cpu_count() or 1,
+                    help="torch threads of the sequential and batched loops' planner (default: every core, as "
+                         "`lps eval` runs one job; the two-process loop has one thread per process)")
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--json", default=str(Path(__file__).parent / "results" / "eval_speed.json"))
     args = ap.parse_args()

@@ -265,7 +265,7 @@ def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> di
         done[method, seed] = res
 
     workers = min(ec.workers, len(todo))
-    threads = job_threads(workers, ec.envs, ec.episodes)  # a job with simulator processes shares the cores with them
+    threads = job_threads(workers)  # jobs side by side split the cores
     if workers <= 1:
         for method, seed, key in todo:
             keep(method, seed, key, run_job(cfg, method, seed, video_dir(method, seed), threads=threads))

@@ -303,12 +303,19 @@ def _sim_worker(conn, make: Callable[[], Any]) -> None:
         conn.close()
 
 
-def job_threads(workers: int, envs: int, episodes: int) -> int | None:
-    """Torch threads of each of ``workers`` processes that run evaluation jobs, each with
-    ``min(envs, episodes)`` simulator processes of its own when that is > 1 (they share the
-    cores): ``None`` (keep the current count) for one process alone."""
-    procs = workers * (min(envs, episodes) + 1 if envs > 1 and episodes > 1 else 1)
-    return max(1, (os.cpu_count() or 1) // procs) if procs > 1 else None
+def job_threads(workers: int) -> int | None:
+    """Torch threads of each of ``workers`` processes that run evaluation jobs side by side: the
+    cores split between the jobs, never more than this process has (``OMP_NUM_THREADS`` or
+    ``torch.set_num_threads`` of the caller), ``None`` (keep the current count) for one job.
+
+    A job's own simulator processes (``eval.envs``) are not counted: the batched loop plans for
+    every env that waits at once, so they mostly wait while it plans, and the planner is what
+    needs the cores (on 2 idle cores, ``eval_speed.py``: the
+    planner at one thread made the pool of 4 envs 0.93x (BC) and 0.67x (LPS) of two sequential
+    processes, at two threads 1.17x and 1.01x)."""
+    if workers <= 1:
+        return None
+    return max(1, min(torch.get_num_threads(), (os.cpu_count() or 1) // workers))
 
 
 @contextlib.contextmanager

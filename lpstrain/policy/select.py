@@ -176,7 +176,7 @@ def select_policy(cfg) -> Path:
         results[step] = res
 
     workers = min(cfg.eval.workers, len(todo))
-    threads = job_threads(workers, cfg.eval.envs, pc.select_episodes)
+    threads = job_threads(workers)
     if workers == 1:  # one simulator (or pool) for every checkpoint; each result kept as it comes
         with torch_threads(threads):
             rollout_checkpoints(cfg, [str(c) for _, c, _ in todo], pc.select_episodes, max_steps, base,

@@ -192,3 +192,19 @@ def test_steering_plan_many_is_plan_per_episode(env):
 def test_a_failing_simulator_process_is_an_error_naming_it():
     with pytest.raises(LpsError, match="(?s)simulator process 0 failed:.*no_such_task"):
         EnvPool(functools.partial(make_env, "Panda", "no_such_task"), 1)
+
+
+def test_job_threads_split_cores_between_jobs_not_with_their_simulators(monkeypatch):
+    """One evaluation job keeps the caller's threads (its simulator processes wait while it
+    plans); jobs side by side split the cores, never above the caller's own count."""
+    from lpstrain.policy.rollout import job_threads, torch_threads
+
+    monkeypatch.setattr("os.cpu_count", lambda: 8)
+    with torch_threads(8):
+        assert job_threads(1) is None
+        assert job_threads(2) == 4
+        assert job_threads(3) == 2
+        assert job_threads(16) == 1
+    with torch_threads(1):  # OMP_NUM_THREADS=1 of the caller (two grids side by side)
+        assert job_threads(2) == 1
+        assert torch.get_num_threads() == 1
