@@ -21,7 +21,7 @@ Square         Panda, IIWA, UR5e*, Kinova3*        approach the handle, descend,
                                                    carry over the peg turning the nut square
                                                    to it (closed loop on the nut), lower,
                                                    release, retreat
-Transport      Panda, UR5e* (both arms)            arm 0: lid off the start bin, hammer out
+Transport      Panda, IIWA*, UR5e* (both arms)     arm 0: lid off the start bin, hammer out
                                                    of it, held out over the gap; arm 1: trash
                                                    into the trash bin, takes the hammer, into
                                                    the target bin (the arms wait for each
@@ -63,13 +63,12 @@ EXPERT_TASKS = {
     "Lift": ("Panda", "IIWA", "UR5e", "Kinova3"),
     "PickPlaceCan": ("Panda", "IIWA", "UR5e", "Kinova3"),
     "NutAssemblySquare": ("Panda", "IIWA", "UR5e", "Kinova3"),
-    # Both arms the same robot. IIWA (Robotiq 140) not yet: its hand stops 3 cm above the axis
-    # of the hammer's handle, which lies on the start bin's floor (grip site at z 0.856 against
-    # the axis at 0.826, episode 0), and closes without both pads on it. Open, the Robotiq 140's
-    # fingertips stand 7 cm to each side of the grip site with their lower ends at its height
-    # and their pads 3 cm above it, so the fingertips reach the floor before the pads are low
-    # enough to close around a 3 cm handle.
-    "TwoArmTransport": ("Panda", "UR5e"),
+    # Both arms the same robot. IIWA and UR5e grasp with the Panda gripper (EXPERT_GRIPPERS).
+    # Kinova3 not yet: reaching down into the start bin for the hammer's handle, its wrist link
+    # (Bracelet_Link) meets the bin's wall, 2.4 cm before the hand is low enough (grip site at
+    # z 0.851 against 0.827, episode 0, no joint at a limit), and the grasp misses; the retries
+    # use up the 700 steps (0 of 4 episodes, with the Panda gripper and the brisk style).
+    "TwoArmTransport": ("Panda", "IIWA", "UR5e"),
 }
 
 EXPERT_GRIPPERS = {
@@ -81,10 +80,12 @@ EXPERT_GRIPPERS = {
     ("PickPlaceCan", "Kinova3"): "Robotiq140Gripper",
     ("NutAssemblySquare", "UR5e"): "Robotiq140Gripper",
     ("NutAssemblySquare", "Kinova3"): "Robotiq140Gripper",
-    # Transport's hammer handle lies on the start bin's floor: the Robotiq 140 (see
-    # TwoArmTransport in EXPERT_TASKS) and the Robotiq 85 reach the floor with their fingertips
-    # before their pads are low enough to close on it. UR5e arms grasp with the Panda gripper
-    # (20 of 20 episodes; with it IIWA did 1 of 2, Kinova3 0 of 2: not yet experts).
+    # Transport's hammer handle lies on the start bin's floor: the Robotiq 140 (IIWA's own) and
+    # the Robotiq 85 reach the floor with their fingertips before their pads are low enough to
+    # close around the 3 cm handle (open, the Robotiq 140's fingertips stand 7 cm to each side
+    # of the grip site with their pads 3 cm above it; IIWA's hand stopped 3 cm above the handle's
+    # axis). IIWA and UR5e arms grasp with the Panda gripper.
+    ("TwoArmTransport", "IIWA"): "PandaGripper",
     ("TwoArmTransport", "UR5e"): "PandaGripper",
 }
 """The gripper an expert of (task, robot) needs where it is not the robot's own."""
@@ -592,7 +593,21 @@ class TwoArmTransportExpert(Expert):
     arm 0 to let go only once it holds the handle. Arm 0 chooses which way round it grasps the
     handle, the heading it holds it out at (within 0.4 rad of +y) and the direction it turns it
     there so that its wrist's last joint stays clear of its limits (the hammer lies head towards
-    either arm: the turn is up to 180°); arm 1 carries the hammer at 60% of the pace."""
+    either arm: the turn is up to 180°); arm 1 carries the hammer at 60% of the pace.
+
+    On the robots of :attr:`BRISK` the operator works at the brisk end of the style: the hand's
+    pace drawn from 0.75-1.0 instead of 0.45-1.0 and half as many pauses."""
+
+    BRISK = ("IIWA",)
+    """Robots slower than the Panda under the same controller (Lift 76 against 64 steps on
+    average, Square 277 against 208): at the Panda's pace the IIWA ran out of the 700 steps in
+    2 of its first 2 episodes, arm 1 still carrying the hammer to the target bin."""
+
+    def draw_style(self) -> None:
+        super().draw_style()  # the same draws whatever the robot: the episode's stream is unchanged
+        if self.env.robot in self.BRISK:
+            self.speed = 0.75 + (self.speed - 0.45) * 0.25 / 0.55
+            self.pause_prob *= 0.5
 
     def reset(self) -> None:
         self.draw_style()

@@ -1,11 +1,12 @@
 # -sim for TwoArmTransport: the paper's simulated cross-embodiment setting. The world model is
-# pretrained on robosuite TwoArmTransport demos of the other robots (UR5e so far; 100 demos) with
+# pretrained on robosuite TwoArmTransport demos of the other robots (UR5e and IIWA, 100 demos each) with
 # optical flow of the wrist (eye-in-hand) camera as the action, then finetuned on 50 Panda
 # demos with the Panda's own normalized actions. The policy and the value function train on
 # the Panda demos.
 #
 # One command builds the store (store_recipe below: the same demos as
 #   lps collect robosuite --store data/transport_sim.zarr --task TwoArmTransport --robot UR5e --episodes 100
+#   lps collect robosuite --store data/transport_sim.zarr --task TwoArmTransport --robot IIWA --episodes 100
 #   lps collect robosuite --store data/transport_sim.zarr --task TwoArmTransport --robot Panda --episodes 50
 #   lps flow compute --store data/transport_sim.zarr --camera robot0_eye_in_hand
 #   lps stats data/transport_sim.zarr
@@ -24,12 +25,13 @@
 # arm 0's wrist camera; robot1_eye_in_hand, shouldercamera0/1 and agentview are the other
 # cameras.
 #
-# Scripted experts (lpsdata/experts.py): Panda, and UR5e with the Panda gripper (the Robotiq
-# grippers reach the bin's floor with their fingertips before their pads close on the hammer's
-# handle). IIWA and Kinova3 have none yet, so the world model pretrains on UR5e's flow only
-# (store_recipe below collects it); add TwoArmTransport_IIWA / _Kinova3 to data.pretrain and
-# store_recipe.collect when they do. A Transport demo is ~580 steps (expert_transport.json):
-# collecting the store's 150 demos takes hours on two cores.
+# Scripted experts (lpsdata/experts.py): Panda, and IIWA and UR5e with the Panda gripper (the
+# Robotiq grippers reach the bin's floor with their fingertips before their pads close on the
+# hammer's handle). Kinova3 has none yet (its wrist link meets the start bin's wall before its
+# hand is down at the hammer's handle), so the world model pretrains on UR5e's and IIWA's flow
+# (store_recipe below collects them); add TwoArmTransport_Kinova3 to data.pretrain and
+# store_recipe.collect when it has one. A Transport demo is ~550 steps (expert_transport.json),
+# about a minute to collect with two 64 px cameras: the store's 250 demos take about 2 h on two cores.
 name: transport_sim
 store: data/transport_sim.zarr
 preset: small
@@ -37,6 +39,7 @@ seed: 0
 data:
   pretrain:
     - {dataset: TwoArmTransport_UR5e, weight: 1.0}
+    - {dataset: TwoArmTransport_IIWA, weight: 1.0}
   target: TwoArmTransport_Panda
   heldout_episodes: 0
   camera: robot0_eye_in_hand

@@ -118,3 +118,32 @@ def test_transport_hand_over_leaves_arm_1_room_to_carry():
         print(f"elbow margin {margin:.4f}, {steps} steps")
         assert env.success() and steps < env.horizon
         assert margin > 0.1
+
+
+@pytest.mark.slow
+def test_transport_on_iiwa_works_at_the_brisk_end_of_the_style():
+    """Episode 1 of collection seed 0 on IIWA arms (Panda grippers): at the Panda's pace it ran
+    out of the 700 steps with arm 1 still carrying the hammer to the target bin. The IIWA's
+    operator draws the same style at its brisk end (pace 0.75-1.0, half the pauses): the same
+    draws, so every other part of the episode's stream is unchanged, and the episode succeeds."""
+    from lpsdata.experts import Expert, expert_gripper, make_expert
+    from lpsdata.sim import episode_seed, make_env
+
+    s = episode_seed(0, 1)
+    with make_env("IIWA", "TwoArmTransport", cameras=(), gripper=expert_gripper("TwoArmTransport", "IIWA")) as env:
+        assert env.gripper == "PandaGripper"
+        expert = make_expert(env, np.random.default_rng([s, 1]))
+        env.reset(s)
+        expert.reset()
+        plain = make_expert(env, np.random.default_rng([s, 1]))
+        Expert.draw_style(plain)  # the style the Panda's operator would draw from the same stream
+        assert 0.75 <= expert.speed <= 1.0 and 0.45 <= plain.speed <= 1.0
+        assert expert.speed == pytest.approx(0.75 + (plain.speed - 0.45) * 0.25 / 0.55)
+        assert expert.pause_prob == pytest.approx(plain.pause_prob / 2)
+        assert (expert.kp, expert.kr, expert.noise) == (plain.kp, plain.kr, plain.noise)
+        steps = 0
+        while not expert.done and steps < env.horizon:
+            env.step(expert.act())
+            steps += 1
+        assert env.success() and steps < env.horizon
+        assert env.raw.transport.trash_in_trash_bin and env.raw.transport.payload_in_target_bin

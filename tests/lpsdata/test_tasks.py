@@ -136,18 +136,17 @@ def test_can_expert_on_ur5e_grasps_with_the_robotiq_140():
 def test_missing_experts_are_one_line_errors(tmp_path):
     from lpsdata.sources.robosuite import collect_robosuite
 
-    with pytest.raises(LpsError, match="no scripted expert for TwoArmTransport/Kinova3"):
+    with pytest.raises(LpsError, match="no scripted expert for TwoArmTransport/Kinova3: robots with one are Panda, IIWA, UR5e"):
         collect_robosuite(tmp_path / "s.zarr", task="TwoArmTransport", robot="Kinova3", episodes=1, progress=False)
-    with pytest.raises(LpsError, match="no scripted expert for TwoArmTransport/IIWA: robots with one are Panda, UR5e"):
-        collect_robosuite(tmp_path / "s.zarr", task="TwoArmTransport", robot="IIWA", episodes=1, progress=False)
     assert not (tmp_path / "s.zarr").exists()
 
 
-@pytest.mark.parametrize("robot", ["Panda", "UR5e"])
-def test_transport_expert_lifts_the_lid_and_the_trash_at_once(robot):
-    """The first 110 steps of a Transport episode: arm 0 has the lid off the start bin and arm 1
-    the trash out of the target bin's floor, both driven by one 14-D action (no cameras: the
-    expert reads privileged poses). UR5e arms carry the Panda gripper their expert needs."""
+@pytest.mark.parametrize("robot,steps", [("Panda", 110), ("IIWA", 145), ("UR5e", 110)])
+def test_transport_expert_lifts_the_lid_and_the_trash_at_once(robot, steps):
+    """The first steps of a Transport episode (the IIWA is slower): arm 0 has the lid off the
+    start bin and arm 1 the trash out of the target bin's floor, both driven by one 14-D action
+    (no cameras: the expert reads privileged poses). IIWA and UR5e arms carry the Panda gripper
+    their expert needs."""
     from lpsdata.experts import expert_gripper, make_expert
     from lpsdata.sim import episode_seed, make_env
 
@@ -159,7 +158,7 @@ def test_transport_expert_lifts_the_lid_and_the_trash_at_once(robot):
     tr = env.raw.transport
     lid0, trash0 = tr.lid_handle_pos[2], tr.trash_pos[2]
     eef1 = env.raw_obs["robot1_eef_pos"].copy()
-    for _ in range(110):
+    for _ in range(steps):
         a = expert.act()
         assert a.shape == (14,) and np.all(np.abs(a) <= 1.0)
         env.step(a)
