@@ -85,4 +85,5 @@ eval:
   seeds: [0]
   num_plans: 16
   execute_steps: 16
+  max_steps: 700  # TwoArmTransport's robomimic horizon (the tiny preset's 20 would end every episode early)
   videos: 1
