@@ -58,7 +58,7 @@ def parse_bars(text: str) -> dict[str, dict]:
 
 def parse_tables(text: str) -> list[str]:
     """The markdown results tables the quickstart printed (header line to the table's end)."""
-    lines = [ln for ln in text.replace("\r", "\n").split("\n")]
+    lines = text.replace("\r", "\n").split("\n")
     out, i = [], 0
     while i < len(lines):
         if lines[i].startswith("## "):

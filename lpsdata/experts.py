@@ -201,9 +201,12 @@ class Expert:
         return bool(self.env.raw._check_grasp(self.env.raw.robots[self.arm].gripper["right"], obj))
 
     # ---------------------------------------------------------------- style
+    PACE = (0.45, 1.0)
+    """The range the hand's pace (``speed``: max |action| on position dims) is drawn from."""
+
     def draw_style(self) -> None:
         r = self.rng
-        self.speed = r.uniform(0.45, 1.0)  # max |action| on position dims
+        self.speed = r.uniform(*self.PACE)
         self.kp = r.uniform(10.0, 22.0)  # action per metre of error
         self.kr = r.uniform(2.0, 4.0)  # action per radian of error
         self.noise = r.uniform(0.01, 0.08)  # std of action noise on arm dims
@@ -602,11 +605,13 @@ class TwoArmTransportExpert(Expert):
     """Robots slower than the Panda under the same controller (Lift 76 against 64 steps on
     average, Square 277 against 208): at the Panda's pace the IIWA ran out of the 700 steps in
     2 of its first 2 episodes, arm 1 still carrying the hammer to the target bin."""
+    BRISK_PACE = (0.75, 1.0)
 
     def draw_style(self) -> None:
         super().draw_style()  # the same draws whatever the robot: the episode's stream is unchanged
-        if self.env.robot in self.BRISK:
-            self.speed = 0.75 + (self.speed - 0.45) * 0.25 / 0.55
+        if self.env.robot in self.BRISK:  # the drawn pace's place in PACE, carried over to BRISK_PACE
+            (lo, hi), (blo, bhi) = Expert.PACE, self.BRISK_PACE
+            self.speed = blo + (self.speed - lo) * (bhi - blo) / (hi - lo)
             self.pause_prob *= 0.5
 
     def reset(self) -> None:

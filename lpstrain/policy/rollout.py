@@ -310,9 +310,9 @@ def job_threads(workers: int) -> int | None:
 
     A job's own simulator processes (``eval.envs``) are not counted: the batched loop plans for
     every env that waits at once, so they mostly wait while it plans, and the planner is what
-    needs the cores (on 2 idle cores, ``eval_speed.py``: the
-    planner at one thread made the pool of 4 envs 0.93x (BC) and 0.67x (LPS) of two sequential
-    processes, at two threads 1.17x and 1.01x)."""
+    needs the cores (on 2 idle cores, ``eval_speed.py``: the planner at one thread made the pool
+    of 4 envs 0.93x (BC) and 0.67x (LPS) of two sequential processes, at two threads 1.17x and
+    1.01x)."""
     if workers <= 1:
         return None
     return max(1, min(torch.get_num_threads(), (os.cpu_count() or 1) // workers))
