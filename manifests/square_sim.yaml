@@ -74,7 +74,7 @@ grid:
     names: {lps: "LPS-sim*"}
   - label: "30 demos"
     set: ["name=square_sim_30_scratch", "data.target_episodes=30", "finetune.from_pretrained=false",
-          "stage_dirs.policy=runs/lift_sim_30/policy"]
+          "stage_dirs.policy=runs/square_sim_30/policy"]
     compute_matched: true
     methods: [lps]
     names: {lps: "LPS*"}
@@ -84,7 +84,7 @@ grid:
     names: {lps: "LPS-sim*"}
   - label: "50 demos"
     set: ["name=square_sim_50_scratch", "data.target_episodes=50", "finetune.from_pretrained=false",
-          "stage_dirs.policy=runs/lift_sim_50/policy"]
+          "stage_dirs.policy=runs/square_sim_50/policy"]
     compute_matched: true
     methods: [lps]
     names: {lps: "LPS*"}

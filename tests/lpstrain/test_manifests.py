@@ -110,3 +110,43 @@ def test_the_pretraining_action_grid_differs_from_the_table_in_the_action_alone(
         else:
             assert cfg.run_dir("pretrain") not in (row.run_dir("pretrain"),) and cfg.run_dir("eval") != row.run_dir("eval")
     assert sources == {30: {"flow", "eef", "none"}, 50: {"flow", "eef", "none"}}
+
+
+def test_every_shared_run_directory_means_one_run_across_all_manifests():
+    """A grid shares a stage's run between its rows (``stage_dirs``), and some grids share runs
+    of another manifest's grid. Over every (variant, training seed) of every shipped manifest,
+    the runs resolved to one directory must agree on that stage's settings (the keys a resumed
+    or reused run is checked against): a row of the Can grid pointing at Lift's policies would
+    stop that grid at its first reuse."""
+    from lpstrain.config import config_differences
+    from lpstrain.experiment import grid_runs
+
+    seen: dict[tuple[str, str], tuple[str, dict]] = {}
+    clashes = []
+    bc_policies, steered_policies = set(), set()
+    for path in MANIFESTS:
+        cfg = load_config(path)
+        if not cfg.grid:
+            continue
+        # a header that says its store_recipe builds the store has one
+        assert cfg.store_recipe is not None or "store_recipe below" not in path.read_text(), path.name
+        for run in grid_runs(path):
+            (bc_policies if "bc" in run.cfg.eval.methods else steered_policies).add(str(run.cfg.run_dir("policy")))
+            for stage, cfg in (("pretrain", run.pretrain_cfg), ("policy", run.cfg), ("finetune", run.cfg)):
+                if stage == "pretrain" and not cfg.finetune.from_pretrained:
+                    continue
+                if stage == "finetune" and set(cfg.eval.methods) == {"bc"}:
+                    continue
+                where = str(cfg.run_dir(stage))
+                resolved = cfg.to_dict()
+                if (stage, where) in seen:
+                    first, other = seen[(stage, where)]
+                    diff = config_differences(other, resolved, stage)
+                    if diff:
+                        clashes.append(f"{stage} {where}: {first} vs {path.name} ({run.variant.label}): {diff[:2]}")
+                else:
+                    seen[(stage, where)] = (f"{path.name} ({run.variant.label})", resolved)
+    assert not clashes, "\n".join(clashes)
+    assert len(seen) > 20
+    # a row that steers a shared policy reports against that policy's own BC row
+    assert steered_policies <= bc_policies, sorted(steered_policies - bc_policies)
