@@ -34,7 +34,7 @@ def collect_robosuite_cmd(
 
     Scripted experts: Lift on Panda, IIWA, UR5e, Kinova3; PickPlaceCan and NutAssemblySquare on
     Panda, IIWA, UR5e, Kinova3 (UR5e and Kinova3 with the Robotiq 140 gripper, put on for them);
-    TwoArmTransport on Panda, IIWA, UR5e (IIWA and UR5e with the Panda gripper). The store records the gripper.
+    TwoArmTransport on Panda, IIWA, UR5e, Kinova3 (the last three with the Panda gripper). The store records the gripper.
     """
     from lpsdata.sources.robosuite import collect_robosuite  # not at the top: start-up time of lps --help
 

@@ -21,8 +21,8 @@ Square         Panda, IIWA, UR5e*, Kinova3*        approach the handle, descend,
                                                    carry over the peg turning the nut square
                                                    to it (closed loop on the nut), lower,
                                                    release, retreat
-Transport      Panda, IIWA*, UR5e* (both arms)     arm 0: lid off the start bin, hammer out
-                                                   of it, held out over the gap; arm 1: trash
+Transport      Panda, IIWA*, UR5e*, Kinova3*       arm 0: lid off the start bin, hammer out
+               (both arms)                         of it, held out over the gap; arm 1: trash
                                                    into the trash bin, takes the hammer, into
                                                    the target bin (the arms wait for each
                                                    other at the hand-over; grasps checked
@@ -63,12 +63,11 @@ EXPERT_TASKS = {
     "Lift": ("Panda", "IIWA", "UR5e", "Kinova3"),
     "PickPlaceCan": ("Panda", "IIWA", "UR5e", "Kinova3"),
     "NutAssemblySquare": ("Panda", "IIWA", "UR5e", "Kinova3"),
-    # Both arms the same robot. IIWA and UR5e grasp with the Panda gripper (EXPERT_GRIPPERS).
-    # Kinova3 not yet: reaching down into the start bin for the hammer's handle, its wrist link
-    # (Bracelet_Link) meets the bin's wall, 2.4 cm before the hand is low enough (grip site at
-    # z 0.851 against 0.827, episode 0, no joint at a limit), and the grasp misses; the retries
-    # use up the 700 steps (0 of 4 episodes, with the Panda gripper and the brisk style).
-    "TwoArmTransport": ("Panda", "IIWA", "UR5e"),
+    # Both arms the same robot. IIWA, UR5e and Kinova3 grasp with the Panda gripper
+    # (EXPERT_GRIPPERS); Kinova3 turns its wrist's camera housing away from the start bin's
+    # walls (TwoArmTransportExpert.WRIST_LOBES) and leans its hands out at the hand-over
+    # (HANDOVER_TILT), which is beyond its reach with the hand pointing down.
+    "TwoArmTransport": ("Panda", "IIWA", "UR5e", "Kinova3"),
 }
 
 EXPERT_GRIPPERS = {
@@ -84,9 +83,10 @@ EXPERT_GRIPPERS = {
     # the Robotiq 85 reach the floor with their fingertips before their pads are low enough to
     # close around the 3 cm handle (open, the Robotiq 140's fingertips stand 7 cm to each side
     # of the grip site with their pads 3 cm above it; IIWA's hand stopped 3 cm above the handle's
-    # axis). IIWA and UR5e arms grasp with the Panda gripper.
+    # axis). IIWA, UR5e and Kinova3 arms grasp with the Panda gripper.
     ("TwoArmTransport", "IIWA"): "PandaGripper",
     ("TwoArmTransport", "UR5e"): "PandaGripper",
+    ("TwoArmTransport", "Kinova3"): "PandaGripper",
 }
 """The gripper an expert of (task, robot) needs where it is not the robot's own."""
 
@@ -187,11 +187,12 @@ class Expert:
 
     def wrist(self) -> tuple[float, float, float, float]:
         """The arm's last joint, which turns the hand about its axis: its position, lower and
-        upper limit, and the world z of its axis (radians of hand yaw per radian of the joint
-        while the hand points down)."""
+        upper limit (±inf for a joint without limits: Kinova3's turns on, its range reads
+        (0, 0)), and the world z of its axis (radians of hand yaw per radian of the joint while
+        the hand points down)."""
         robot = self.env.raw.robots[self.arm]
         j = robot._ref_joint_indexes[-1]
-        lo, hi = self.sim.model.jnt_range[j]
+        lo, hi = self.sim.model.jnt_range[j] if self.sim.model.jnt_limited[j] else (-np.inf, np.inf)
         return (float(self.sim.data.qpos[robot._ref_joint_pos_indexes[-1]]), float(lo), float(hi),
                 float(self.sim.data.xaxis[j][2]))
 
@@ -226,17 +227,32 @@ class Expert:
         return [p]
 
     # ---------------------------------------------------------------- control
-    def track(self, target: np.ndarray, yaw: float, gripper: float, tol: float) -> tuple[np.ndarray, bool]:
+    def track(self, target: np.ndarray, yaw: float, gripper: float, tol: float,
+              tilt: float = 0.0) -> tuple[np.ndarray, bool]:
         err = target - self.eef_pos()
         a = np.zeros(7)
         a[:3] = np.clip(err * self.kp, -self.speed, self.speed)
-        rot_err = _axis_angle(_down_frame(yaw) @ self.eef_rot().T)
+        frame = self.tilted_frame(yaw, target, tilt) if tilt else _down_frame(yaw)
+        rot_err = _axis_angle(frame @ self.eef_rot().T)
         a[3:6] = np.clip(rot_err * self.kr, -1.0, 1.0)
         a[6] = gripper
         reached = bool(np.linalg.norm(err) < tol and np.linalg.norm(rot_err) < 0.15)
         if self.base_rot is not None:  # OSC takes its deltas in the robot's base frame
             a[:3], a[3:6] = self.base_rot.T @ a[:3], self.base_rot.T @ a[3:6]
         return a, reached
+
+    def tilted_frame(self, yaw: float, target: np.ndarray, tilt: float) -> np.ndarray:
+        """:func:`_down_frame` turned by ``tilt`` radians about its closing axis (x), the
+        fingers pointing down and out, away from the robot's base (horizontally towards
+        ``target``): the wrist stays that much nearer the shoulder, for a target at the edge of
+        the arm's reach."""
+        root = self.sim.model.body_name2id(self.env.raw.robots[self.arm].robot_model.root_body)
+        out = np.asarray(target, dtype=float)[:2] - self.sim.data.body_xpos[root][:2]
+        u = np.r_[out / max(float(np.linalg.norm(out)), 1e-9), 0.0]
+        x, y, z = _down_frame(yaw).T
+        phi = -tilt if y @ u >= 0 else tilt  # z' = z cos(phi) - y sin(phi) leans towards +u
+        c, s = np.cos(phi), np.sin(phi)
+        return np.stack([x, y * c + z * s, z * c - y * s], axis=1)
 
     def act(self) -> np.ndarray:
         """The next action (7,) in [-1, 1]."""
@@ -293,11 +309,11 @@ class _Phased(Expert):
             elif kind == "gripper":
                 if self.steps_in_phase < ph["steps"]:
                     self.steps_in_phase += 1
-                    a, _ = self.track(ph["target"](), self._yaw(ph), ph["gripper"], 1.0)
+                    a, _ = self.track(ph["target"](), self._yaw(ph), ph["gripper"], 1.0, self._tilt(ph))
                     self.quiet = True  # no hand tremor while the fingers close
                     return a
             else:  # move
-                a, reached = self.track(ph["target"](), self._yaw(ph), ph["gripper"], ph["tol"])
+                a, reached = self.track(ph["target"](), self._yaw(ph), ph["gripper"], ph["tol"], self._tilt(ph))
                 if "until" in ph:  # a wait: ends on its condition (another arm's progress), not on arrival
                     reached = ph["until"]()
                 if "slow" in ph:  # a gentler hand (carrying what a jerk would shake loose)
@@ -322,6 +338,13 @@ class _Phased(Expert):
     def _yaw(ph: dict) -> float:
         """A phase's gripper yaw: a number, or a function of the current state (closed loop)."""
         return ph["yaw"]() if callable(ph["yaw"]) else ph["yaw"]
+
+    @staticmethod
+    def _tilt(ph: dict) -> float:
+        """A phase's lean of the hand (:meth:`Expert.tilted_frame`; 0: pointing down), a number
+        or a function of the current state."""
+        tilt = ph.get("tilt", 0.0)
+        return tilt() if callable(tilt) else tilt
 
     def _hold(self, ph: dict) -> np.ndarray:
         a = np.zeros(7)
@@ -601,11 +624,29 @@ class TwoArmTransportExpert(Expert):
     On the robots of :attr:`BRISK` the operator works at the brisk end of the style: the hand's
     pace drawn from 0.75-1.0 instead of 0.45-1.0 and half as many pauses."""
 
-    BRISK = ("IIWA",)
+    BRISK = ("IIWA", "Kinova3")
     """Robots slower than the Panda under the same controller (Lift 76 against 64 steps on
     average, Square 277 against 208): at the Panda's pace the IIWA ran out of the 700 steps in
-    2 of its first 2 episodes, arm 1 still carrying the hammer to the target bin."""
+    2 of its first 2 episodes, arm 1 still carrying the hammer to the target bin; Kinova3 in 1
+    of its first 6 (the others 503-689 steps)."""
     BRISK_PACE = (0.75, 1.0)
+    HANDOVER_TILT = {"Kinova3": 0.5}
+    """Robots whose hands lean out (radians, :meth:`Expert.tilted_frame`) at the hand-over:
+    with the hand pointing straight down, Kinova3's wrist centre would have to be 0.81 m from
+    its shoulder, beyond the 0.735 m its upper arm and forearm span (the hand-over is 0.75-0.8 m
+    from each base, 11 cm below the shoulder; the wrist centre stands 26 cm above the grip
+    site): arm 0 stopped 5 cm short of it and arm 1's wrist reached its bend limit (0 of 2
+    episodes). Leaning 0.5 rad brings the wrist centre to 0.69 m. The lean turns the handle
+    with the hand (about the closing axis): arm 0 leans in over the last 25 cm of the
+    presentation, as a sudden lean (with the turn to the heading) swung the hammer down out of
+    the pads; at 0.75 rad the handle rose past 45° and arm 1 knocked it out (2 of 19)."""
+    WRIST_LOBES = {"Kinova3": (0.087, -np.pi / 2, 0.8)}
+    """Wrists that stand out to one side below the start bin's walls (15 cm) while the hand
+    grasps the hammer's handle on its floor: (reach from the grip site's vertical, direction in
+    the hand's frame, half-width of the lobe). Kinova3's Bracelet_Link (the camera housing)
+    stands out 8.5-8.7 cm towards the hand's -y over about ±0.8 rad, from 9.2 cm above the grip
+    site, 3.5 cm elsewhere (its collision mesh); turned towards a nearby wall it meets the wall
+    2.4 cm above the grasp height and the grasp misses."""
 
     def draw_style(self) -> None:
         super().draw_style()  # the same draws whatever the robot: the episode's stream is unchanged
@@ -675,8 +716,10 @@ class TwoArmTransportExpert(Expert):
         """Arm 0's grasp yaw on the hammer (fingers across the handle, either way round), the
         heading it holds the handle out at and the way it turns it there, chosen so that the
         wrist's last joint stays clear of its limits at the grasp and at the hand-over (at a
-        limit the joint stops and the operational-space controller stops the hand's travel too).
-        The joint is predicted from the hand's yaw and the arm's swing about its base."""
+        limit the joint stops and the operational-space controller stops the hand's travel too),
+        and, on a robot with a wrist housing (:attr:`WRIST_LOBES`), that the housing stays clear
+        of the start bin's walls at the grasp. The joint is predicted from the hand's yaw and the
+        arm's swing about its base."""
         c, d = self.hammer()
         h_yaw = float(np.arctan2(d[1], d[0]))
         cur = arm.eef_yaw()
@@ -687,6 +730,7 @@ class TwoArmTransportExpert(Expert):
         best, best_score = None, -np.inf
         for yaw in (near, far):
             q_grasp = arm.wrist_after(yaw - cur, swing_to_grasp)
+            blocked = self.wrist_clearance(grasp_pt, yaw) < 0.01
             for off in np.linspace(-0.4, 0.4, 9):
                 heading = np.pi / 2 + off
                 u = np.r_[np.cos(heading), np.sin(heading), 0.0]
@@ -696,10 +740,26 @@ class TwoArmTransportExpert(Expert):
                 for turn in (short, short - np.copysign(2 * np.pi, short)):
                     q_out = arm.wrist_after(yaw - cur + turn, swing)
                     # enough clearance first, then the heading nearest +y and the shortest turn
-                    score = min(arm.wrist_margin(q_grasp, q_out), 0.5) - 0.3 * abs(off) - 0.05 * abs(turn)
+                    # (a wrist that would meet the bin's wall only where no grasp yaw is clear)
+                    score = min(arm.wrist_margin(q_grasp, q_out), 0.5) - 0.3 * abs(off) - 0.05 * abs(turn) - 2.0 * blocked
                     if score > best_score:
                         best, best_score = {"yaw": yaw, "heading": heading, "turn": turn}, score
         return best
+
+    def wrist_clearance(self, grasp: np.ndarray, yaw: float) -> float:
+        """How far inside the start bin's walls the wrist's lobe (:attr:`WRIST_LOBES`) stays
+        with the grip site at ``grasp`` and the hand at ``yaw`` (metres; inf for a robot
+        without one)."""
+        lobe = self.WRIST_LOBES.get(self.env.robot)
+        if lobe is None:
+            return np.inf
+        reach, angle, half = lobe
+        tr = self.env.raw.transport
+        centre = np.array(self.sim.data.geom_xpos[self.sim.model.geom_name2id(tr.start_bin.base_geoms[0])])
+        inner = np.asarray(tr.bin_size[:2]) / 2 - tr.start_bin.wall_thickness
+        a = yaw + angle + np.linspace(-half, half, 5)
+        pts = grasp[:2] + reach * np.stack([np.cos(a), np.sin(a)], -1)
+        return float(np.min(inner - np.abs(pts - centre[:2])))
 
     def hammer_to(self, arm: _TransportArm, goal):
         """Hand target that brings the hammer's centre to ``goal()`` (steered by the hammer)."""
@@ -776,6 +836,11 @@ class TwoArmTransportExpert(Expert):
         r_lift = r.uniform(0.28, 0.32)
         goal = self.handover
         present_yaw = self.turn_hammer(arm, lambda: self.heading, first_turn=lambda: plan["turn"])
+        lean = self.HANDOVER_TILT.get(self.env.robot, 0.0)
+
+        def lean_in() -> float:  # the lean grows over the last 25 cm: a sudden one swings the hammer
+            c, _ = self.hammer()
+            return lean * float(np.clip(1.0 - np.linalg.norm(goal() - c) / 0.25, 0.0, 1.0))
         hammer = tr.payload
 
         def missed() -> None:  # open and go back above the handle; plan the grasp afresh
@@ -808,12 +873,13 @@ class TwoArmTransportExpert(Expert):
                         check=lambda: arm.holding(hammer), retry="hammer", on_retry=missed)]
         # hold the hammer out over the gap, the handle pointing at arm 1 (about +y), head first
         ph += [arm.move(self.hammer_to(arm, goal), present_yaw, 1.0, tol=0.015,
-                        max_steps=150, then=self.flag("presented"))]
+                        max_steps=150, then=self.flag("presented"), tilt=lean_in if lean else 0.0)]
         ph += [arm.move(self.hammer_to(arm, goal), present_yaw, 1.0, tol=1.0,
-                        until=lambda: self.flags["taken"], max_steps=400)]
+                        until=lambda: self.flags["taken"], max_steps=400, tilt=lean)]
         ph += [{"kind": "gripper", "steps": int(r.integers(10, 15)), "target": lambda: arm.eef_pos(),
-                "yaw": lambda: arm.eef_yaw(), "gripper": -1.0}]
-        ph += [arm.move(back_off, lambda: arm.eef_yaw(), -1.0, tol=0.02, max_steps=40, then=self.flag("clear"))]
+                "yaw": lambda: arm.eef_yaw(), "gripper": -1.0, "tilt": lean}]
+        ph += [arm.move(back_off, lambda: arm.eef_yaw(), -1.0, tol=0.02, max_steps=40, then=self.flag("clear"),
+                        tilt=lean)]
         ph += [arm.move(home, lambda: arm.eef_yaw(), -1.0, tol=0.03, max_steps=60)]
         ph += [{"kind": "pause", "steps": 400, "gripper": -1.0, "end_on_success": True}]
         return ph
@@ -897,6 +963,7 @@ class TwoArmTransportExpert(Expert):
                 rise_at.append(arm.eef_pos() + np.r_[0, 0, r.uniform(0.1, 0.15)])
             return rise_at[0]
 
+        lean = self.HANDOVER_TILT.get(self.env.robot, 0.0)
         ph = arm.approach_and_grasp(hover, grasp, yaw)
         ph += [arm.move(lifted, yaw, 1.0, tol=0.03, max_steps=60)]
         ph += [arm.move(above, yaw, 1.0, tol=0.02, max_steps=100)]
@@ -904,17 +971,18 @@ class TwoArmTransportExpert(Expert):
         ph += [{"kind": "gripper", "steps": int(r.integers(6, 12)), "target": lambda g=drop: g, "yaw": yaw,
                 "gripper": -1.0}]
         ph += [arm.move(above, yaw, -1.0, tol=0.04, max_steps=40)]
-        ph += [arm.move(wait_at, wait_yaw, -1.0, tol=0.02, max_steps=120)]
+        ph += [arm.move(wait_at, wait_yaw, -1.0, tol=0.02, max_steps=120, tilt=lean)]
         # high above the hand-over point (out of the way of the hammer's head) until it is held out
-        ph += [arm.move(wait_at, wait_yaw, -1.0, tol=1.0, until=lambda: self.flags["presented"], max_steps=500)]
-        ph += [arm.move(h_hover, ryaw, -1.0, tol=0.015, max_steps=60, label="handle")]
-        ph += [arm.move(h_grasp, ryaw, -1.0, tol=0.005, max_steps=60)]
+        ph += [arm.move(wait_at, wait_yaw, -1.0, tol=1.0, until=lambda: self.flags["presented"], max_steps=500,
+                        tilt=lean)]
+        ph += [arm.move(h_hover, ryaw, -1.0, tol=0.015, max_steps=60, label="handle", tilt=lean)]
+        ph += [arm.move(h_grasp, ryaw, -1.0, tol=0.005, max_steps=60, tilt=lean)]
         # "taken" (arm 0 lets go) only once both finger pads are on the handle
         ph += [{"kind": "gripper", "steps": arm.grip.close_steps + int(r.integers(2, 8)),
-                "target": h_held, "yaw": ryaw, "gripper": 1.0, "then": self.flag("taken"),
+                "target": h_held, "yaw": ryaw, "gripper": 1.0, "then": self.flag("taken"), "tilt": lean,
                 "check": lambda: arm.holding(hammer), "retry": "handle", "on_retry": missed, "retries": 3}]
         # still until arm 0's open hand is up off the handle: moving now would drag it along
-        ph += [arm.move(h_held, ryaw, 1.0, tol=1.0, until=lambda: self.flags["clear"], max_steps=100)]
+        ph += [arm.move(h_held, ryaw, 1.0, tol=1.0, until=lambda: self.flags["clear"], max_steps=100, tilt=lean)]
         # at 60% of the pace: the hammer hangs from the pads, which hold no torque about their axis
         ph += [arm.move(self.hammer_to(arm, carry), carry_yaw, 1.0, tol=0.04, max_steps=200, slow=0.6)]
         ph += [arm.move(self.hammer_to(arm, lower), carry_yaw, 1.0, tol=0.015, max_steps=70, slow=0.6)]

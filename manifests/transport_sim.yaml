@@ -1,5 +1,5 @@
 # -sim for TwoArmTransport: the paper's simulated cross-embodiment setting. The world model is
-# pretrained on robosuite TwoArmTransport demos of the other robots (UR5e and IIWA, 100 demos each) with
+# pretrained on robosuite TwoArmTransport demos of the other robots (UR5e, IIWA and Kinova3, 100 demos each) with
 # optical flow of the wrist (eye-in-hand) camera as the action, then finetuned on 50 Panda
 # demos with the Panda's own normalized actions. The policy and the value function train on
 # the Panda demos.
@@ -7,6 +7,7 @@
 # One command builds the store (store_recipe below: the same demos as
 #   lps collect robosuite --store data/transport_sim.zarr --task TwoArmTransport --robot UR5e --episodes 100
 #   lps collect robosuite --store data/transport_sim.zarr --task TwoArmTransport --robot IIWA --episodes 100
+#   lps collect robosuite --store data/transport_sim.zarr --task TwoArmTransport --robot Kinova3 --episodes 100
 #   lps collect robosuite --store data/transport_sim.zarr --task TwoArmTransport --robot Panda --episodes 50
 #   lps flow compute --store data/transport_sim.zarr --camera robot0_eye_in_hand
 #   lps stats data/transport_sim.zarr
@@ -25,13 +26,12 @@
 # arm 0's wrist camera; robot1_eye_in_hand, shouldercamera0/1 and agentview are the other
 # cameras.
 #
-# Scripted experts (lpsdata/experts.py): Panda, and IIWA and UR5e with the Panda gripper (the
-# Robotiq grippers reach the bin's floor with their fingertips before their pads close on the
-# hammer's handle). Kinova3 has none yet (its wrist link meets the start bin's wall before its
-# hand is down at the hammer's handle), so the world model pretrains on UR5e's and IIWA's flow
-# (store_recipe below collects them); add TwoArmTransport_Kinova3 to data.pretrain and
-# store_recipe.collect when it has one. A Transport demo is ~550 steps (expert_transport.json),
-# about a minute to collect with two 64 px cameras: the store's 250 demos take about 2 h on two cores.
+# Scripted experts (lpsdata/experts.py): Panda, and IIWA, UR5e and Kinova3 with the Panda gripper
+# (the Robotiq grippers reach the bin's floor with their fingertips before their pads close on
+# the hammer's handle; Kinova3's hands lean out at the hand-over, beyond its reach pointing
+# down), so the world model pretrains on the three other robots' flow as the paper does
+# (store_recipe below collects them). A Transport demo is ~550 steps (expert_transport.json),
+# about a minute to collect with two 64 px cameras: the store's 350 demos take about 3 h on two cores.
 name: transport_sim
 store: data/transport_sim.zarr
 preset: small
@@ -40,6 +40,7 @@ data:
   pretrain:
     - {dataset: TwoArmTransport_UR5e, weight: 1.0}
     - {dataset: TwoArmTransport_IIWA, weight: 1.0}
+    - {dataset: TwoArmTransport_Kinova3, weight: 1.0}
   target: TwoArmTransport_Panda
   heldout_episodes: 0
   camera: robot0_eye_in_hand
@@ -60,6 +61,15 @@ eval:
   episodes: 25
   seeds: [0, 1]
 train_seeds: [0, 1, 2]
+store_recipe:
+  collect:
+    - {task: TwoArmTransport, robot: UR5e, episodes: 100, image_size: 84, seed: 0}
+    - {task: TwoArmTransport, robot: IIWA, episodes: 100, image_size: 84, seed: 0}
+    - {task: TwoArmTransport, robot: Kinova3, episodes: 100, image_size: 84, seed: 0}
+    - {task: TwoArmTransport, robot: Panda, episodes: 50, image_size: 84, seed: 0}
+  flow:
+    - {camera: robot0_eye_in_hand, method: dis-medium}
+  stats: true
 # The paper-style grid: BC (the policy alone), LPS* (world model trained on the target demos
 # only) and LPS-sim* (pretrained on the other robots, finetuned on the target), at 30 and
 # 50 target demos. The policy of a demo count (and training seed) is shared by its three rows
@@ -71,7 +81,7 @@ grid:
     names: {lps: "LPS-sim*"}
   - label: "30 demos"
     set: ["name=transport_sim_30_scratch", "data.target_episodes=30", "finetune.from_pretrained=false",
-          "stage_dirs.policy=runs/lift_sim_30/policy"]
+          "stage_dirs.policy=runs/transport_sim_30/policy"]
     compute_matched: true
     methods: [lps]
     names: {lps: "LPS*"}
@@ -81,7 +91,7 @@ grid:
     names: {lps: "LPS-sim*"}
   - label: "50 demos"
     set: ["name=transport_sim_50_scratch", "data.target_episodes=50", "finetune.from_pretrained=false",
-          "stage_dirs.policy=runs/lift_sim_50/policy"]
+          "stage_dirs.policy=runs/transport_sim_50/policy"]
     compute_matched: true
     methods: [lps]
     names: {lps: "LPS*"}

@@ -15,13 +15,12 @@
 # arm 0's wrist camera; robot1_eye_in_hand, shouldercamera0/1 and agentview are the other
 # cameras.
 #
-# Scripted experts (lpsdata/experts.py): Panda, and IIWA and UR5e with the Panda gripper (the
-# Robotiq grippers reach the bin's floor with their fingertips before their pads close on the
-# hammer's handle). Kinova3 has none yet (its wrist link meets the start bin's wall before its
-# hand is down at the hammer's handle), so the world model pretrains on UR5e's and IIWA's flow
-# (store_recipe below collects them); add TwoArmTransport_Kinova3 to data.pretrain and
-# store_recipe.collect when it has one. A Transport demo is ~550 steps (expert_transport.json),
-# about a minute to collect with two 64 px cameras: the store's 250 demos take about 2 h on two cores.
+# Scripted experts (lpsdata/experts.py): Panda, and IIWA, UR5e and Kinova3 with the Panda gripper
+# (the Robotiq grippers reach the bin's floor with their fingertips before their pads close on
+# the hammer's handle; Kinova3's hands lean out at the hand-over, beyond its reach pointing
+# down), so the world model pretrains on the three other robots' flow as the paper does
+# (store_recipe below collects them). A Transport demo is ~550 steps (expert_transport.json),
+# about a minute to collect with two 64 px cameras: the store's 350 demos take about 3 h on two cores.
 name: transport_sim_cpu
 store: data/transport_sim.zarr
 preset: small
@@ -30,6 +29,7 @@ data:
   pretrain:
     - {dataset: TwoArmTransport_UR5e, weight: 1.0}
     - {dataset: TwoArmTransport_IIWA, weight: 1.0}
+    - {dataset: TwoArmTransport_Kinova3, weight: 1.0}
   target: TwoArmTransport_Panda
   heldout_episodes: 0
   camera: robot0_eye_in_hand
@@ -93,6 +93,7 @@ store_recipe:
   collect:
     - {task: TwoArmTransport, robot: UR5e, episodes: 100, image_size: 84, seed: 0, workers: 2}
     - {task: TwoArmTransport, robot: IIWA, episodes: 100, image_size: 84, seed: 0, workers: 2}
+    - {task: TwoArmTransport, robot: Kinova3, episodes: 100, image_size: 84, seed: 0, workers: 2}
     - {task: TwoArmTransport, robot: Panda, episodes: 50, image_size: 84, seed: 0, workers: 2}
   flow:
     - {camera: robot0_eye_in_hand, method: dis-medium}
@@ -104,7 +105,7 @@ grid:
     names: {lps: "LPS-sim*"}
   - label: "30 demos"
     set: ["name=transport_sim_cpu_30_scratch", "data.target_episodes=30", "finetune.from_pretrained=false",
-          "stage_dirs.policy=runs/lift_sim_cpu_30/policy"]
+          "stage_dirs.policy=runs/transport_sim_cpu_30/policy"]
     compute_matched: true
     methods: [lps]
     names: {lps: "LPS*"}
@@ -114,7 +115,7 @@ grid:
     names: {lps: "LPS-sim*"}
   - label: "50 demos"
     set: ["name=transport_sim_cpu_50_scratch", "data.target_episodes=50", "finetune.from_pretrained=false",
-          "stage_dirs.policy=runs/lift_sim_cpu_50/policy"]
+          "stage_dirs.policy=runs/transport_sim_cpu_50/policy"]
     compute_matched: true
     methods: [lps]
     names: {lps: "LPS*"}

@@ -147,3 +147,84 @@ def test_transport_on_iiwa_works_at_the_brisk_end_of_the_style():
             steps += 1
         assert env.success() and steps < env.horizon
         assert env.raw.transport.trash_in_trash_bin and env.raw.transport.payload_in_target_bin
+
+
+def test_tilted_hand_frame_leans_out_away_from_the_base():
+    """The hand frame of a hand-over at the edge of reach: the down-pointing frame turned about
+    its closing axis (x, kept) so that the fingers point down and out, away from the robot's
+    base, whichever way round the hand's yaw is; a right-handed rotation."""
+    from lpsdata.experts import _down_frame, make_expert
+    from lpsdata.sim import make_env
+
+    with make_env("Kinova3", "TwoArmTransport", cameras=(), gripper="PandaGripper") as env:
+        env.reset(0)
+        expert = make_expert(env, np.random.default_rng(0))
+        expert.reset()
+        for arm in expert.arms:
+            target = np.array([0.05, 0.05, 1.08])  # over the gap between the tables
+            out = np.r_[target[:2] - arm.base_pos[:2], 0.0]
+            out /= np.linalg.norm(out)
+            for yaw in (0.3, 0.3 + np.pi, -1.2):
+                F, D = arm.tilted_frame(yaw, target, 0.75), _down_frame(yaw)
+                assert np.allclose(F.T @ F, np.eye(3), atol=1e-12) and np.linalg.det(F) == pytest.approx(1.0)
+                assert np.allclose(F[:, 0], D[:, 0])  # the fingers close along the same axis
+                assert F[:, 2] @ out == pytest.approx(np.sin(0.75) * np.linalg.norm(D[:, 1] @ out), abs=1e-9)
+                assert F[:, 2] @ np.r_[0.0, 0.0, -1.0] == pytest.approx(np.cos(0.75))
+
+
+def test_kinova3_transport_wrist_turns_on_and_its_housing_clears_the_bin_wall():
+    """Kinova3's last joint has no limits (robosuite reads its range as (0, 0)): the expert's
+    wrist margin is unbounded, not negative. In episode 0 of collection seed 0 the hammer's far
+    end lies 9 cm from the start bin's wall: one of the two grasp yaws across the handle turns
+    the wrist's camera housing (8.7 cm out to the hand's -y) into the wall, and arm 0 takes the
+    other."""
+    from lpsdata.experts import expert_gripper, make_expert
+    from lpsdata.sim import episode_seed, make_env
+
+    s = episode_seed(0, 0)
+    with make_env("Kinova3", "TwoArmTransport", cameras=(), gripper=expert_gripper("TwoArmTransport", "Kinova3")) as env:
+        expert = make_expert(env, np.random.default_rng([s, 1]))
+        env.reset(s)
+        expert.reset()
+        arm = expert.arms[0]
+        q, lo, hi, _ = arm.wrist()
+        assert (lo, hi) == (-np.inf, np.inf) and arm.wrist_margin(q, q + 10.0) == np.inf
+        c, d = expert.hammer()
+        grasp = c + expert.s0 * d
+        plan = expert.plan_presentation(arm, 0.0)
+        assert expert.wrist_clearance(grasp, plan["yaw"]) > 0.05
+        assert expert.wrist_clearance(grasp, plan["yaw"] + np.pi) < 0.0  # the housing in the wall
+    with make_env("Panda", "TwoArmTransport", cameras=()) as env:
+        expert = make_expert(env, np.random.default_rng([s, 1]))
+        env.reset(s)
+        expert.reset()
+        assert expert.wrist_clearance(np.zeros(3), 0.0) == np.inf  # no such housing on the Panda
+
+
+@pytest.mark.slow
+def test_transport_on_kinova3_leans_its_hands_out_at_the_hand_over():
+    """A whole Transport episode on Kinova3 arms (Panda grippers): the hand-over point is beyond
+    the arm's reach with the hand pointing down, so both hands lean out (HANDOVER_TILT) from the
+    presentation to the grasp; the episode succeeds within the horizon."""
+    from lpsdata.experts import TwoArmTransportExpert, expert_gripper, make_expert
+    from lpsdata.sim import episode_seed, make_env
+
+    s = episode_seed(0, 0)
+    with make_env("Kinova3", "TwoArmTransport", cameras=(), gripper=expert_gripper("TwoArmTransport", "Kinova3")) as env:
+        expert = make_expert(env, np.random.default_rng([s, 1]))
+        env.reset(s)
+        expert.reset()
+        tilt = TwoArmTransportExpert.HANDOVER_TILT["Kinova3"]
+        leaning = {k: [ph.get("tilt", 0.0) for ph in arm.phases] for k, arm in enumerate(expert.arms)}
+        assert all(tilt in t for t in leaning.values())
+        lean_seen = 0.0
+        steps = 0
+        while not expert.done and steps < env.horizon:
+            env.step(expert.act())
+            steps += 1
+            if expert.flags["presented"] and not expert.flags["taken"]:  # arm 0 holds the hammer out
+                z = expert.arms[0].eef_rot()[:, 2]
+                lean_seen = max(lean_seen, float(np.arccos(np.clip(-z[2], -1.0, 1.0))))
+        assert env.success() and steps < env.horizon
+        assert env.raw.transport.trash_in_trash_bin and env.raw.transport.payload_in_target_bin
+        assert lean_seen > 0.7 * tilt  # the hand leaned out from pointing down

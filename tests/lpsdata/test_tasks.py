@@ -133,20 +133,25 @@ def test_can_expert_on_ur5e_grasps_with_the_robotiq_140():
         make_env("UR5e", "PickPlaceCan", cameras=(), gripper="Robotiq99Gripper")
 
 
-def test_missing_experts_are_one_line_errors(tmp_path):
-    from lpsdata.sources.robosuite import collect_robosuite
+def test_missing_experts_are_one_line_errors(tmp_path, monkeypatch):
+    """Every (task, robot) pair has an expert; a pair without one (the table without Kinova3's
+    Transport) is an error naming the robots that have one, with nothing written."""
+    import lpsdata.sources.robosuite as rs
+    from lpsdata.experts import EXPERT_TASKS
 
+    assert all(set(robots) == {"Panda", "IIWA", "UR5e", "Kinova3"} for robots in EXPERT_TASKS.values())
+    monkeypatch.setitem(rs.EXPERT_TASKS, "TwoArmTransport", ("Panda", "IIWA", "UR5e"))
     with pytest.raises(LpsError, match="no scripted expert for TwoArmTransport/Kinova3: robots with one are Panda, IIWA, UR5e"):
-        collect_robosuite(tmp_path / "s.zarr", task="TwoArmTransport", robot="Kinova3", episodes=1, progress=False)
+        rs.collect_robosuite(tmp_path / "s.zarr", task="TwoArmTransport", robot="Kinova3", episodes=1, progress=False)
     assert not (tmp_path / "s.zarr").exists()
 
 
-@pytest.mark.parametrize("robot,steps", [("Panda", 110), ("IIWA", 145), ("UR5e", 110)])
+@pytest.mark.parametrize("robot,steps", [("Panda", 110), ("IIWA", 145), ("UR5e", 110), ("Kinova3", 110)])
 def test_transport_expert_lifts_the_lid_and_the_trash_at_once(robot, steps):
     """The first steps of a Transport episode (the IIWA is slower): arm 0 has the lid off the
     start bin and arm 1 the trash out of the target bin's floor, both driven by one 14-D action
-    (no cameras: the expert reads privileged poses). IIWA and UR5e arms carry the Panda gripper
-    their expert needs."""
+    (no cameras: the expert reads privileged poses). IIWA, UR5e and Kinova3 arms carry the Panda
+    gripper their expert needs."""
     from lpsdata.experts import expert_gripper, make_expert
     from lpsdata.sim import episode_seed, make_env
 
