@@ -126,6 +126,7 @@ def experiment(
     args: list[str] = typer.Argument(None, help="key=value overrides applied to every variant."),
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),
     finished: bool = typer.Option(False, "--finished", help="Train and evaluate nothing: write the table of the (variant, training seed) runs whose test evaluation has finished to runs/<experiment>/experiment_partial/ (e.g. while the grid runs on), listing what has not."),
+    jobs: int = typer.Option(1, "--jobs", "-j", help="Chains of runs trained and evaluated side by side, each in its own process with its share of the cores (runs sharing a policy or world model, e.g. LPS* and LPS-sim* of one demo count and training seed, form one chain and run one after another; the shared pretraining trains first). Each chain's output goes to runs/<experiment>/experiment/logs/chain<k>.log. The table is the same as with one job."),
 ) -> None:
     """Run a grid of variants under the evaluation protocol and write one results table to
     runs/<experiment>/experiment/: build what the store is missing (the manifest's store_recipe),
@@ -143,7 +144,7 @@ def experiment(
         typer.echo(f"artifacts: {out}")
         return
     with replace_changed_runs() if force else contextlib.nullcontext():
-        out = run_experiment(manifest, list(args or []))
+        out = run_experiment(manifest, list(args or []), jobs=jobs)
     typer.echo((out / "results.md").read_text())
     typer.echo(f"artifacts: {out}")
 

@@ -17,12 +17,20 @@ The protocol (DESIGN.md, "Evaluation protocol"):
    default ``test`` here), so every comparison is paired;
 5. :mod:`lpstrain.report` writes the table: mean ± std across training seeds, steps to success,
    and per method against BC of the same row label a paired bootstrap interval and McNemar's p.
+
+``jobs`` > 1 (``lps experiment --jobs N``) runs the grid's independent chains (:func:`run_chains`:
+the runs that share a run directory, one after another) in N processes side by side.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -117,16 +125,119 @@ def train_and_evaluate(run: SeedRun) -> dict[str, Any]:
     return evaluate(cfg, cfg.run_dir("eval"), default_split=REPORTED_SPLIT)  # finished (method, seed) results are reused
 
 
-def run_experiment(manifest: str | Path, overrides: list[str] | None = None, log=print) -> Path:
+def run_dirs(run: SeedRun) -> set[str]:
+    """The run directories a (variant, training seed) trains or evaluates into, its shared
+    pretraining aside."""
+    cfg = run.cfg
+    return {str(cfg.run_dir(s)) for s in ("policy", "finetune", "eval", *(value_run_name(m) for m in STEERING))}
+
+
+def run_chains(runs: list[SeedRun]) -> list[list[SeedRun]]:
+    """The runs grouped into chains that share no run directory (a row steering another row's
+    policy joins that row's chain, e.g. LPS* and LPS-sim* of one demo count and training seed),
+    each chain in grid order, the chains in the order of their first run: chains can run side
+    by side, the runs of a chain one after another."""
+    parent = list(range(len(runs)))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    owner: dict[str, int] = {}
+    for i, r in enumerate(runs):
+        for d in run_dirs(r):
+            if d in owner:
+                parent[root(i)] = root(owner[d])
+            else:
+                owner[d] = i
+    chains: dict[int, list[SeedRun]] = {}
+    for i, r in enumerate(runs):
+        chains.setdefault(root(i), []).append(r)
+    return list(chains.values())
+
+
+def _run_chain(chain: list[SeedRun], log_file: str, threads: int, force: bool) -> list[dict[str, Any]]:
+    """One chain in a process of its own (:func:`run_experiment` with ``jobs`` > 1): its output
+    (progress bars, the simulator's messages) appended to ``log_file``."""
+    import torch
+
+    from lpstrain.runs import replace_changed_runs
+
+    with open(log_file, "a") as f:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.dup2(f.fileno(), 1)
+        os.dup2(f.fileno(), 2)
+    torch.set_num_threads(threads)
+    with replace_changed_runs() if force else contextlib.nullcontext():
+        return [train_and_evaluate(r) for r in chain]
+
+
+def _describe_chain(chain: list[SeedRun]) -> str:
+    return "; ".join(f"{r.variant.label} ({r.cfg.name}) seed {r.train_seed}: {', '.join(r.cfg.eval.methods)}" for r in chain)
+
+
+def run_chains_side_by_side(runs: list[SeedRun], jobs: int, logs: Path, log=print) -> list[dict[str, Any]]:
+    """Every run's test evaluation (in ``runs``' order), the shared pretrainings trained first in
+    this process, then the chains (:func:`run_chains`) in ``jobs`` processes side by side, each
+    with its share of the cores (:func:`lpstrain.policy.rollout.job_threads`) and its output in
+    ``logs/chain<k>.log``. A chain that fails leaves the others running; the error names it."""
+    from lpstrain.policy.rollout import job_threads
+    from lpstrain.runs import replacing_changed_runs
+
+    pretrained: set[str] = set()
+    for r in runs:  # every LPS-sim* chain needs it: once, before any chain starts
+        if "pretrain" in stages_for(r.cfg.eval.methods, r.cfg.finetune.from_pretrained):
+            where = str(r.pretrain_cfg.run_dir("pretrain"))
+            if where not in pretrained:
+                pretrained.add(where)
+                stage_function("pretrain")(r.pretrain_cfg)
+    chains = run_chains(runs)
+    jobs = min(jobs, len(chains))
+    threads = job_threads(jobs) or 1
+    logs.mkdir(parents=True, exist_ok=True)
+    log(f"{len(runs)} runs in {len(chains)} chains, {jobs} side by side at {threads} thread(s) each; logs in {logs}/")
+    results: dict[int, dict[str, Any]] = {}
+    failed: list[str] = []
+    force = replacing_changed_runs()  # lps experiment --force holds in the chains' processes too
+    with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
+        futures = {}
+        for k, chain in enumerate(chains):
+            f = logs / f"chain{k}.log"
+            futures[pool.submit(_run_chain, chain, str(f), threads, force)] = (k, chain, f)
+            log(f"chain {k}: {_describe_chain(chain)} (log {f})")
+        for fut in as_completed(futures):
+            k, chain, f = futures[fut]
+            try:
+                for r, res in zip(chain, fut.result()):
+                    results[id(r)] = res
+                log(f"chain {k} finished")
+            except Exception as e:  # noqa: BLE001 - reported with the chain's log, the others go on
+                failed.append(f"chain {k} ({_describe_chain(chain)}): {e} (log {f})")
+                log(f"chain {k} failed: {e} (log {f})")
+    if failed:
+        raise LpsError("some chains of the grid failed (finished runs are kept; re-run to resume):\n  " + "\n  ".join(failed))
+    return [results[id(r)] for r in runs]
+
+
+def run_experiment(manifest: str | Path, overrides: list[str] | None = None, log=print, jobs: int = 1) -> Path:
     """Build the store (its recipe), train and evaluate every (variant, training seed) of the
-    grid, write the table to ``<runs_dir>/<name>/experiment/``; returns that directory."""
+    grid, write the table to ``<runs_dir>/<name>/experiment/``; returns that directory.
+    ``jobs`` > 1 runs independent chains of runs side by side (:func:`run_chains_side_by_side`)."""
     overrides = list(overrides or [])
+    if jobs < 1:
+        raise LpsError(f"--jobs must be >= 1, got {jobs}")
     base = load_config(manifest, overrides)
     runs = grid_runs(manifest, overrides)  # every variant resolves before anything runs
     if base.store_recipe is not None:
         build_store(base, log=log)
-    evals = [(r, train_and_evaluate(r)) for r in runs]
     out = Path(base.runs_dir) / base.name / "experiment"
+    if jobs == 1:
+        evals = [(r, train_and_evaluate(r)) for r in runs]
+    else:
+        evals = list(zip(runs, run_chains_side_by_side(runs, jobs, out / "logs", log=log)))
     write_experiment(evals, out, manifest=str(manifest), name=base.name, task=base.data.target or "task")
     return out
 

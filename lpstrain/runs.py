@@ -241,6 +241,11 @@ def replace_changed_runs() -> Iterator[None]:
         _REPLACE_CHANGED["on"] = old
 
 
+def replacing_changed_runs() -> bool:
+    """Whether this process is inside :func:`replace_changed_runs` (for the processes it starts)."""
+    return _REPLACE_CHANGED["on"]
+
+
 def _warn(message: str) -> None:
     print(f"warning: {message}", file=sys.stderr, flush=True)
 

@@ -471,6 +471,63 @@ def test_finished_runs_table_while_a_grid_runs_on(tiny_experiment, tmp_path):
         os.chdir(cwd)
 
 
+def test_grid_chains_share_no_run_directory():
+    """`lps experiment --jobs`: the rows that steer one policy (LPS* and LPS-sim* of a demo
+    count and training seed) form one chain; chains share no run directory."""
+    from lpstrain.experiment import grid_runs, run_chains, run_dirs
+
+    chains = run_chains(grid_runs(ROOT / "manifests" / "lift_sim_cpu.yaml"))
+    assert [[(r.index, r.train_seed) for r in c] for c in chains] == [
+        [(0, k), (1, k)] for k in (0, 1, 2)] + [[(2, k), (3, k)] for k in (0, 1, 2)]
+    dirs = [set().union(*(run_dirs(r) for r in c)) for c in chains]
+    assert all(not (a & b) for i, a in enumerate(dirs) for b in dirs[i + 1:])
+    with pytest.raises(LpsError, match="--jobs must be >= 1"):
+        from lpstrain.experiment import run_experiment
+        run_experiment(TINY, jobs=0)
+
+
+@pytest.mark.sim
+def test_tiny_grid_chains_side_by_side_then_one_job_reuses_everything(tiny_experiment, tmp_path):
+    """The tiny grid with its LPS* rows, at `--jobs 2`: one chain per training seed in two
+    processes, each chain's output in its log; the stages the fixture trained are reused (its
+    evaluations run again: their cache is keyed by the checkpoints' paths), and a re-run at one
+    job trains and evaluates nothing and writes the same table."""
+    import os
+    import shutil
+
+    from lpstrain.experiment import run_experiment
+
+    root, _, _, _ = tiny_experiment
+    shutil.copytree(root / "data", tmp_path / "data")
+    shutil.copytree(root / "runs", tmp_path / "runs", symlinks=True)  # checkpoints/selected, last
+    manifest = tmp_path / "tiny_full.yaml"
+    manifest.write_text(TINY.read_text())  # both rows: LPS-sim* (run by the fixture) and LPS*
+    reused = sorted((tmp_path / "runs" / "lift_protocol_tiny_2").rglob("checkpoints/*/model.safetensors"))
+    stamp = lambda files: {p: p.stat().st_mtime_ns for p in files}  # noqa: E731
+    before = stamp(reused)
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        lines: list[str] = []
+        out = run_experiment(manifest, log=lines.append, jobs=2)
+        assert any("4 runs in 2 chains, 2 side by side" in x for x in lines)
+        logs = sorted((out / "logs").glob("chain*.log"))
+        assert [p.name for p in logs] == ["chain0.log", "chain1.log"] and all(p.stat().st_size > 0 for p in logs)
+        assert sum("finished" in x for x in lines) == 2
+        doc = json.loads((out / "results.json").read_text())
+        assert [(r["method"], r["train_seeds"]) for r in doc["rows"]] == [("bc", [0, 1]), ("lps", [0, 1]), ("lps", [0, 1])]
+        assert reused and stamp(reused) == before  # the fixture's row was not trained again
+        for k in (0, 1):  # the LPS* rows ran in the chains: their own world model per training seed
+            assert (tmp_path / "runs" / "lift_protocol_tiny_2_scratch" / "finetune" / f"seed{k}" / "done").is_file()
+        everything = sorted((tmp_path / "runs").rglob("per_seed/*.json"))
+        again = stamp(everything)
+        run_experiment(manifest, log=lambda _: None, jobs=1)
+        assert stamp(everything) == again  # nothing evaluated again
+        assert json.loads((out / "results.json").read_text())["rows"] == doc["rows"]
+    finally:
+        os.chdir(cwd)
+
+
 def test_camera_choice_grid_is_on_dev_and_reuses_the_table_runs():
     """The design choice (which camera the world model sees) is made on dev episodes, with the
     runs of the reported grid, and never writes into its test evaluations."""
