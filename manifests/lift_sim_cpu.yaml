@@ -4,7 +4,7 @@
 # (84 px, two cameras), a small value (500 steps). One command from a fresh clone builds the
 # store (store_recipe below), trains and evaluates everything and writes the table:
 #
-#   lps experiment manifests/lift_sim_cpu.yaml
+#   lps experiment manifests/lift_sim_cpu.yaml            (or --jobs 2: two chains side by side)
 #
 # Protocol:
 # - 3 training seeds (train_seeds): each trains its own policy, finetuned world model and value
