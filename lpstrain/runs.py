@@ -229,6 +229,29 @@ def _load_groups(path: Path, flat: dict[str, torch.Tensor], modules: dict[str, t
 _REPLACE_CHANGED = {"on": False}
 
 
+def check_link(link: Path) -> None:
+    """A real directory where the symlink ``link`` (``checkpoints/last``, ``checkpoints/selected``)
+    belongs is an error naming it: a copy of the run made without keeping its links (``cp -r``)
+    has turned the link into a copy of its checkpoint."""
+    link = Path(link)
+    if link.is_dir() and not link.is_symlink():
+        raise LpsError(f"{link} is a directory, not a link to a checkpoint: the run was copied without keeping "
+                       "its links (cp -r). Copy runs with `cp -a` (Python: shutil.copytree(..., symlinks=True)), "
+                       f"or remove {link} and run the stage again")
+
+
+def point_link(link: Path, target: str) -> None:
+    """Point the symlink ``link`` at ``target`` (a name beside it), atomically (:func:`check_link`
+    first)."""
+    link = Path(link)
+    check_link(link)
+    tmp = link.parent / f".{link.name}-tmp"
+    if tmp.is_symlink() or tmp.exists():
+        tmp.unlink()
+    tmp.symlink_to(target)
+    os.replace(tmp, link)
+
+
 @contextlib.contextmanager
 def replace_changed_runs() -> Iterator[None]:
     """Inside this block (``lps train --force``) a run directory made with other settings is
@@ -413,6 +436,7 @@ class Run:
         """Write checkpoint ``step`` whole, then point ``last`` at it."""
         if not self.is_main:
             return None
+        check_link(self.ckpt_dir / "last")  # before anything is written
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
         final = self.ckpt_dir / f"{step:08d}"
         tmp = self.ckpt_dir / f".tmp-{step:08d}"
@@ -432,11 +456,7 @@ class Run:
         if final.exists():
             shutil.rmtree(final)
         os.replace(tmp, final)
-        link_tmp = self.ckpt_dir / ".last-tmp"
-        if link_tmp.is_symlink() or link_tmp.exists():
-            link_tmp.unlink()
-        link_tmp.symlink_to(final.name)
-        os.replace(link_tmp, self.ckpt_dir / "last")
+        point_link(self.ckpt_dir / "last", final.name)
         return final
 
     def restore(

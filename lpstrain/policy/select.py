@@ -23,7 +23,6 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
-import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -36,7 +35,7 @@ from lpsdata.sim import make_env_from_dataset
 from lpstrain.data import target_spec
 from lpstrain.distributed import barrier, init_distributed
 from lpstrain.policy.rollout import EnvPool, job_threads, rollout_batched, rollout_policy, torch_threads
-from lpstrain.runs import resolve_device, seed_everything
+from lpstrain.runs import point_link, resolve_device, seed_everything
 from lpstrain.training import load_checkpoint, require_done
 
 DEV_SEED = 0
@@ -114,11 +113,7 @@ def point_selected(run_dir: Path, step: int) -> Path:
     target = ckdir / f"{step:08d}"
     if not (target / "model.safetensors").is_file():
         raise LpsError(f"{target}: no such checkpoint to select")
-    tmp = ckdir / ".selected-tmp"
-    if tmp.is_symlink() or tmp.exists():
-        tmp.unlink()
-    tmp.symlink_to(target.name)
-    os.replace(tmp, ckdir / "selected")
+    point_link(ckdir / "selected", target.name)
     return target
 
 

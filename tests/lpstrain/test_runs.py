@@ -58,3 +58,32 @@ def test_last_points_to_newest_complete_checkpoint(tmp_path):
     run.save(2, {"net": net})
     (run.ckpt_dir / ".tmp-00000003").mkdir()  # a checkpoint killed while being written
     assert run.last_checkpoint().name == "00000002"
+
+
+def test_a_run_copied_without_its_links_is_an_error_naming_the_link(tmp_path):
+    """`cp -r` of a run turns checkpoints/last and checkpoints/selected into copies; the next
+    checkpoint or selection names the directory and how to copy a run instead of failing on an
+    OS error. A run copied with its links goes on."""
+    import shutil
+
+    import pytest
+
+    from lpsdata.errors import LpsError
+    from lpstrain.policy.select import point_selected
+
+    net = torch.nn.Linear(2, 2)
+    run = Run(tmp_path / "r")
+    run.save(1, {"net": net})
+    run.save(2, {"net": net})
+    point_selected(run.root, 1)
+    shutil.copytree(run.root, tmp_path / "kept", symlinks=True)
+    shutil.copytree(run.root, tmp_path / "flat")  # links followed: copies
+    kept, flat = Run(tmp_path / "kept"), Run(tmp_path / "flat")
+    kept.save(3, {"net": net})
+    point_selected(kept.root, 2)
+    assert (kept.ckpt_dir / "last").resolve().name == "00000003" and (kept.ckpt_dir / "selected").resolve().name == "00000002"
+    with pytest.raises(LpsError, match=r"checkpoints/last is a directory, not a link .*cp -a"):
+        flat.save(3, {"net": net})
+    assert not (flat.ckpt_dir / "00000003").exists()  # nothing written
+    with pytest.raises(LpsError, match=r"checkpoints/selected is a directory, not a link"):
+        point_selected(flat.root, 2)
