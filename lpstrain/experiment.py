@@ -28,7 +28,7 @@ import contextlib
 import json
 import os
 import sys
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
@@ -179,11 +179,24 @@ def _describe_chain(chain: list[SeedRun]) -> str:
     return "; ".join(f"{r.variant.label} ({r.cfg.name}) seed {r.train_seed}: {', '.join(r.cfg.eval.methods)}" for r in chain)
 
 
-def run_chains_side_by_side(runs: list[SeedRun], jobs: int, logs: Path, log=print) -> list[dict[str, Any]]:
+def last_line(path: Path) -> str:
+    """The last line a log shows (a progress bar's latest state: the text after its last carriage
+    return or newline)."""
+    with open(path, "rb") as f:
+        f.seek(max(0, f.seek(0, 2) - 4096))
+        tail = f.read().decode(errors="replace")
+    lines = [x.strip() for x in tail.replace("\r", "\n").split("\n") if x.strip()]
+    return lines[-1] if lines else ""
+
+
+def run_chains_side_by_side(runs: list[SeedRun], jobs: int, logs: Path, log=print,
+                            status_every: float = 300.0) -> list[dict[str, Any]]:
     """Every run's test evaluation (in ``runs``' order), the shared pretrainings trained first in
     this process, then the chains (:func:`run_chains`) in ``jobs`` processes side by side, each
     with its share of the cores (:func:`lpstrain.policy.rollout.job_threads`) and its output in
-    ``logs/chain<k>.log``. A chain that fails leaves the others running; the error names it."""
+    ``logs/chain<k>.log``; every ``status_every`` seconds without a chain finishing, the last
+    line of each running chain's log. A chain that fails leaves the others running; the error
+    names it."""
     from lpstrain.policy.rollout import job_threads
     from lpstrain.runs import replacing_changed_runs
 
@@ -203,29 +216,39 @@ def run_chains_side_by_side(runs: list[SeedRun], jobs: int, logs: Path, log=prin
     failed: list[str] = []
     force = replacing_changed_runs()  # lps experiment --force holds in the chains' processes too
     with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
-        futures = {}
+        futures, sizes = {}, {}
         for k, chain in enumerate(chains):
             f = logs / f"chain{k}.log"
+            sizes[k] = f.stat().st_size if f.is_file() else 0  # a re-run appends to the log
             futures[pool.submit(_run_chain, chain, str(f), threads, force)] = (k, chain, f)
             log(f"chain {k}: {_describe_chain(chain)} (log {f})")
-        for fut in as_completed(futures):
-            k, chain, f = futures[fut]
-            try:
-                for r, res in zip(chain, fut.result()):
-                    results[id(r)] = res
-                log(f"chain {k} finished")
-            except Exception as e:  # noqa: BLE001 - reported with the chain's log, the others go on
-                failed.append(f"chain {k} ({_describe_chain(chain)}): {e} (log {f})")
-                log(f"chain {k} failed: {e} (log {f})")
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, timeout=status_every, return_when=FIRST_COMPLETED)
+            for fut in finished:
+                k, chain, f = futures[fut]
+                try:
+                    for r, res in zip(chain, fut.result()):
+                        results[id(r)] = res
+                    log(f"chain {k} finished")
+                except Exception as e:  # noqa: BLE001 - reported with the chain's log, the others go on
+                    failed.append(f"chain {k} ({_describe_chain(chain)}): {e} (log {f})")
+                    log(f"chain {k} failed: {e} (log {f})")
+            for fut in sorted(pending, key=lambda x: futures[x][0]) if not finished else ():
+                k, _, f = futures[fut]
+                if f.is_file() and f.stat().st_size > sizes[k]:  # started: its last progress line
+                    log(f"chain {k}: {last_line(f)}")
     if failed:
         raise LpsError("some chains of the grid failed (finished runs are kept; re-run to resume):\n  " + "\n  ".join(failed))
     return [results[id(r)] for r in runs]
 
 
-def run_experiment(manifest: str | Path, overrides: list[str] | None = None, log=print, jobs: int = 1) -> Path:
+def run_experiment(manifest: str | Path, overrides: list[str] | None = None, log=print, jobs: int = 1,
+                   status_every: float = 300.0) -> Path:
     """Build the store (its recipe), train and evaluate every (variant, training seed) of the
     grid, write the table to ``<runs_dir>/<name>/experiment/``; returns that directory.
-    ``jobs`` > 1 runs independent chains of runs side by side (:func:`run_chains_side_by_side`)."""
+    ``jobs`` > 1 runs independent chains of runs side by side (:func:`run_chains_side_by_side`,
+    a status line per running chain every ``status_every`` seconds)."""
     overrides = list(overrides or [])
     if jobs < 1:
         raise LpsError(f"--jobs must be >= 1, got {jobs}")
@@ -237,7 +260,7 @@ def run_experiment(manifest: str | Path, overrides: list[str] | None = None, log
     if jobs == 1:
         evals = [(r, train_and_evaluate(r)) for r in runs]
     else:
-        evals = list(zip(runs, run_chains_side_by_side(runs, jobs, out / "logs", log=log)))
+        evals = list(zip(runs, run_chains_side_by_side(runs, jobs, out / "logs", log=log, status_every=status_every)))
     write_experiment(evals, out, manifest=str(manifest), name=base.name, task=base.data.target or "task")
     return out
 

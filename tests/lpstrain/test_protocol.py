@@ -471,6 +471,18 @@ def test_finished_runs_table_while_a_grid_runs_on(tiny_experiment, tmp_path):
         os.chdir(cwd)
 
 
+def test_last_line_of_a_log_is_the_progress_bars_latest_state(tmp_path):
+    from lpstrain.experiment import last_line
+
+    f = tmp_path / "chain0.log"
+    f.write_text("pretrain: done\npolicy:  10%| 60/600 [00:10<01:30]\rpolicy:  20%| 120/600 [00:20<01:20]\r")
+    assert last_line(f) == "policy:  20%| 120/600 [00:20<01:20]"
+    f.write_text("x" * 10000 + "\nselect 00001000: 5/20 episodes\n\n")
+    assert last_line(f) == "select 00001000: 5/20 episodes"
+    f.write_text("")
+    assert last_line(f) == ""
+
+
 def test_grid_chains_share_no_run_directory():
     """`lps experiment --jobs`: the rows that steer one policy (LPS* and LPS-sim* of a demo
     count and training seed) form one chain; chains share no run directory."""
@@ -509,8 +521,11 @@ def test_tiny_grid_chains_side_by_side_then_one_job_reuses_everything(tiny_exper
     os.chdir(tmp_path)
     try:
         lines: list[str] = []
-        out = run_experiment(manifest, log=lines.append, jobs=2)
+        out = run_experiment(manifest, log=lines.append, jobs=2, status_every=2.0)
         assert any("4 runs in 2 chains, 2 side by side" in x for x in lines)
+        # while they run: each running chain's latest progress line, from its log
+        status = [x for x in lines if x.startswith(("chain 0: ", "chain 1: ")) and "(log " not in x]
+        assert status and all(len(x) > len("chain 0: ") for x in status)
         logs = sorted((out / "logs").glob("chain*.log"))
         assert [p.name for p in logs] == ["chain0.log", "chain1.log"] and all(p.stat().st_size > 0 for p in logs)
         assert sum("finished" in x for x in lines) == 2
