@@ -28,6 +28,8 @@ import contextlib
 import json
 import os
 import sys
+import threading
+import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -158,13 +160,32 @@ def run_chains(runs: list[SeedRun]) -> list[list[SeedRun]]:
     return list(chains.values())
 
 
+def exit_with_parent(poll: float = 2.0) -> threading.Thread:
+    """Stop this process (at once, as a kill would: runs resume from their last checkpoint) once
+    the process that started it is gone: a killed ``lps experiment --jobs`` must not leave its
+    chains training on, holding their runs' locks. Its simulator processes follow (their pipes
+    close). Returns the watching thread (a daemon)."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll)
+        os._exit(1)
+
+    t = threading.Thread(target=watch, name="exit-with-parent", daemon=True)
+    t.start()
+    return t
+
+
 def _run_chain(chain: list[SeedRun], log_file: str, threads: int, force: bool) -> list[dict[str, Any]]:
     """One chain in a process of its own (:func:`run_experiment` with ``jobs`` > 1): its output
-    (progress bars, the simulator's messages) appended to ``log_file``."""
+    (progress bars, the simulator's messages) appended to ``log_file``; it stops if the
+    experiment's process is killed (:func:`exit_with_parent`)."""
     import torch
 
     from lpstrain.runs import replace_changed_runs
 
+    exit_with_parent()
     with open(log_file, "a") as f:
         sys.stdout.flush()
         sys.stderr.flush()

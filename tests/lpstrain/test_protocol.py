@@ -583,3 +583,54 @@ def test_store_recipe_flow_passes_the_method_parameters(tmp_path):
     assert params["still_threshold"] == 6 and params["still_radius"] == 4
     with pytest.raises(LpsError, match="store_recipe.flow"):
         load_config(manifest, ["store_recipe.flow=[{camera: agentview, params: {still_threshold: [1]}}]"])
+
+
+def test_a_chain_process_stops_when_the_experiment_is_killed(tmp_path):
+    """`lps experiment --jobs`: a chain's process watches the experiment's; when that one is
+    killed (SIGKILL: no cleanup of its own), the chain stops instead of training on with its
+    runs' locks held."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "parent.py"
+    script.write_text(
+        "import multiprocessing as mp, sys, time\n"
+        "def chain(path):\n"
+        "    from lpstrain.experiment import exit_with_parent\n"
+        "    exit_with_parent(poll=0.2)\n"
+        "    import os\n"
+        "    open(path, 'w').write(str(os.getpid()))\n"
+        "    time.sleep(120)\n"
+        "if __name__ == '__main__':\n"
+        "    p = mp.get_context('spawn').Process(target=chain, args=(sys.argv[1],))\n"
+        "    p.start()\n"
+        "    time.sleep(120)\n")
+    pid_file = tmp_path / "chain.pid"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    parent = subprocess.Popen([sys.executable, str(script), str(pid_file)], env=env)
+    try:
+        deadline = time.time() + 60
+        while not (pid_file.is_file() and pid_file.read_text()) and time.time() < deadline:
+            time.sleep(0.1)
+        child = int(pid_file.read_text())
+
+        def running(pid: int) -> bool:  # an exited process not yet reaped (a zombie) is not running
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                return False
+            stat = Path(f"/proc/{pid}/stat")
+            return not (stat.is_file() and stat.read_text().rsplit(")", 1)[1].split()[0] == "Z")
+
+        assert running(child)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+        deadline = time.time() + 10
+        while running(child) and time.time() < deadline:
+            time.sleep(0.1)
+        assert not running(child)
+    finally:
+        parent.kill()
