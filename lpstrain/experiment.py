@@ -160,6 +160,18 @@ def run_chains(runs: list[SeedRun]) -> list[list[SeedRun]]:
     return list(chains.values())
 
 
+def chain_plan(runs: list[SeedRun], jobs: int) -> tuple[list[list[SeedRun]], int, int]:
+    """The chains of ``runs``, how many run side by side (``jobs``, at most one per chain) and
+    the torch threads of each (the cores split between them; one alone keeps this process's)."""
+    import torch
+
+    from lpstrain.policy.rollout import job_threads
+
+    chains = run_chains(runs)
+    jobs = min(jobs, len(chains))
+    return chains, jobs, job_threads(jobs) or torch.get_num_threads()
+
+
 def exit_with_parent(poll: float = 2.0) -> threading.Thread:
     """Stop this process (at once, as a kill would: runs resume from their last checkpoint) once
     the process that started it is gone: a killed ``lps experiment --jobs`` must not leave its
@@ -218,7 +230,6 @@ def run_chains_side_by_side(runs: list[SeedRun], jobs: int, logs: Path, log=prin
     ``logs/chain<k>.log``; every ``status_every`` seconds without a chain finishing, the last
     line of each running chain's log. A chain that fails leaves the others running; the error
     names it."""
-    from lpstrain.policy.rollout import job_threads
     from lpstrain.runs import replacing_changed_runs
 
     pretrained: set[str] = set()
@@ -228,9 +239,7 @@ def run_chains_side_by_side(runs: list[SeedRun], jobs: int, logs: Path, log=prin
             if where not in pretrained:
                 pretrained.add(where)
                 stage_function("pretrain")(r.pretrain_cfg)
-    chains = run_chains(runs)
-    jobs = min(jobs, len(chains))
-    threads = job_threads(jobs) or 1
+    chains, jobs, threads = chain_plan(runs, jobs)
     logs.mkdir(parents=True, exist_ok=True)
     log(f"{len(runs)} runs in {len(chains)} chains, {jobs} side by side at {threads} thread(s) each; logs in {logs}/")
     results: dict[int, dict[str, Any]] = {}

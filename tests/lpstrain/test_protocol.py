@@ -493,6 +493,17 @@ def test_grid_chains_share_no_run_directory():
         [(0, k), (1, k)] for k in (0, 1, 2)] + [[(2, k), (3, k)] for k in (0, 1, 2)]
     dirs = [set().union(*(run_dirs(r) for r in c)) for c in chains]
     assert all(not (a & b) for i, a in enumerate(dirs) for b in dirs[i + 1:])
+    # the cores split between the chains side by side; one chain alone keeps them all
+    import os
+
+    import torch
+
+    from lpstrain.experiment import chain_plan
+    with_all = torch.get_num_threads()
+    _, jobs, threads = chain_plan(sum(chains, []), 2)
+    assert (jobs, threads) == (2, max(1, min(with_all, (os.cpu_count() or 1) // 2)))
+    _, jobs, threads = chain_plan(chains[0], 2)
+    assert (jobs, threads) == (1, with_all)
     with pytest.raises(LpsError, match="--jobs must be >= 1"):
         from lpstrain.experiment import run_experiment
         run_experiment(TINY, jobs=0)
