@@ -2,12 +2,13 @@
 Square, Transport) at 30 and 50 target demos, one row per method, the average over the tasks
 that have results beside the paper's average.
 
-    python -m lpstrain.paper_table [--results lift=benchmarks/results/lift_sim_cpu_experiment.json ...]
+    python -m lpstrain.paper_table [--results Lift=runs/lift_sim_cpu/experiment/results.json ...]
                                    [--out benchmarks/results/paper_table.md]
 
 Each results file is what ``lps experiment`` writes (``experiment.json``: ``rows`` of
 ``{"variant": "30 demos", "label": "30 demos: LPS-sim*", "mean", "std", ...}``). A task without
 a file is shown as ``-`` and left out of the average, which then says how many tasks it covers.
+Under the table: each task's file, its evaluation split and how many of its runs had not finished.
 """
 
 from __future__ import annotations
@@ -24,9 +25,11 @@ DEMOS = ("30 demos", "50 demos")
 # Table I of the paper: success (%) averaged over the four tasks, at 30 / 50 target demos. Its
 # per-task numbers are not reproduced here.
 PAPER_AVERAGE = {"BC": (33.2, 57.3), "LPS-sim*": (35.9, 62.4), "LPS-mix*": (35.5, 63.4)}
-# The 2-core grids' results files (`lps experiment manifests/<task>_sim_cpu.yaml`).
+# The 2-core grids' results files (`lps experiment manifests/<task>_sim_cpu.yaml`); Lift's is
+# the protocol's table so far (`--finished`: the 30-demo row), not the retracted grid before it
+# (lift_sim_cpu_experiment.json: one training run per row, BC not converged, a 120-step cap).
 DEFAULT_RESULTS = {
-    "Lift": "benchmarks/results/lift_sim_cpu_experiment.json",
+    "Lift": "benchmarks/results/lift_sim_cpu_protocol/table_so_far/results.json",
     "Can": "benchmarks/results/can_sim_cpu_experiment.json",
     "Square": "benchmarks/results/square_sim_cpu_experiment.json",
     "Transport": "benchmarks/results/transport_sim_cpu_experiment.json",
@@ -55,7 +58,8 @@ def read_rows(path: str | Path) -> dict[tuple[str, str], float]:
 def gather(results: dict[str, str | Path | None]) -> dict[str, Any]:
     """``{task: results file or None}`` -> ``{"methods", "cells": {method: {demos: {task: %}}},
     "average": {method: {demos: (%, tasks)}}}`` (missing files count as no result)."""
-    per_task = {t: read_rows(p) for t, p in results.items() if p is not None and Path(p).exists()}
+    found = {t: Path(p) for t, p in results.items() if p is not None and Path(p).exists()}
+    per_task = {t: read_rows(p) for t, p in found.items()}
     methods: list[str] = []
     for rows in per_task.values():
         for m, _ in rows:
@@ -63,7 +67,15 @@ def gather(results: dict[str, str | Path | None]) -> dict[str, Any]:
                 methods.append(m)
     cells = {m: {d: {t: rows[(m, d)] for t, rows in per_task.items() if (m, d) in rows} for d in DEMOS} for m in methods}
     average = {m: {d: (sum(v.values()) / len(v), len(v)) if v else None for d, v in cells[m].items()} for m in methods}
-    return {"tasks": list(results), "methods": methods, "cells": cells, "average": average}
+    sources = {t: source(p) for t, p in found.items()}
+    return {"tasks": list(results), "methods": methods, "cells": cells, "average": average, "sources": sources}
+
+
+def source(path: Path) -> dict[str, Any]:
+    """Where a task's cells come from: the file, its evaluation split (None: written before the
+    protocol recorded one) and how many (variant, training seed) runs had not finished."""
+    doc = json.loads(Path(path).read_text())
+    return {"file": str(path), "split": doc.get("split"), "not_finished": len(doc.get("not_finished") or [])}
 
 
 def markdown(table: dict[str, Any]) -> str:
@@ -81,6 +93,15 @@ def markdown(table: dict[str, Any]) -> str:
         paper = PAPER_AVERAGE.get(m)
         row += [f"{v:.1f}" for v in paper] if paper else ["-", "-"]
         lines.append("| " + " | ".join(row) + " |")
+    lines.append("")
+    for t in tasks:
+        src = table.get("sources", {}).get(t)
+        if src is None:
+            lines.append(f"- {t}: no results yet")
+            continue
+        split = f"{src['split']} episodes" if src["split"] else "no split recorded (before the evaluation protocol)"
+        left = f"; partial: {src['not_finished']} (variant, training seed) runs not finished" if src["not_finished"] else ""
+        lines.append(f"- {t}: `{src['file']}` ({split}{left})")
     return "\n".join(lines) + "\n"
 
 

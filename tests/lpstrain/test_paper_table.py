@@ -37,6 +37,24 @@ def test_gather_averages_the_tasks_with_results(tmp_path):
                                    "20.0 (2/4 tasks)", "60.0 (2/4 tasks)", "33.2", "57.3 |"]
     mix = next(line for line in md.splitlines() if line.startswith("| LPS-mix* |"))
     assert mix.endswith(f"| {PAPER_AVERAGE['LPS-mix*'][0]} | {PAPER_AVERAGE['LPS-mix*'][1]} |")
+    # under the table: where each task's cells come from
+    assert f"- Lift: `{lift}` (no split recorded (before the evaluation protocol))" in md
+    assert "- Square: no results yet" in md and "- Transport: no results yet" in md
+
+
+def test_the_default_lift_cells_are_the_protocols_table_and_say_so():
+    """Without arguments Lift's cells come from the protocol's table so far (test episodes, its
+    unfinished runs counted), not from the grid before the protocol."""
+    from pathlib import Path
+
+    from lpstrain.paper_table import DEFAULT_RESULTS
+
+    lift = Path(__file__).resolve().parents[2] / DEFAULT_RESULTS["Lift"]
+    t = gather({"Lift": lift})
+    assert t["sources"]["Lift"]["split"] == "test" and t["sources"]["Lift"]["not_finished"] > 0
+    assert t["cells"]["BC"]["30 demos"]["Lift"] == pytest.approx(93.3, abs=0.05)
+    assert t["cells"]["LPS-sim*"]["30 demos"]["Lift"] == pytest.approx(81.3, abs=0.05)
+    assert "(test episodes; partial: " in markdown(t)
 
 
 def test_bad_results_file_is_a_one_line_error(tmp_path, capsys):
