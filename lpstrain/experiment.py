@@ -191,13 +191,13 @@ def exit_with_parent(poll: float = 2.0) -> threading.Thread:
 
 def _run_chain(chain: list[SeedRun], log_file: str, threads: int, force: bool) -> list[dict[str, Any]]:
     """One chain in a process of its own (:func:`run_experiment` with ``jobs`` > 1): its output
-    (progress bars, the simulator's messages) appended to ``log_file``; it stops if the
-    experiment's process is killed (:func:`exit_with_parent`)."""
+    (progress bars, the simulator's messages) appended to ``log_file``. Its process stops if
+    the experiment's process is killed (:func:`exit_with_parent`, started once per process by
+    the pool)."""
     import torch
 
     from lpstrain.runs import replace_changed_runs
 
-    exit_with_parent()
     with open(log_file, "a") as f:
         sys.stdout.flush()
         sys.stderr.flush()
@@ -245,7 +245,7 @@ def run_chains_side_by_side(runs: list[SeedRun], jobs: int, logs: Path, log=prin
     results: dict[int, dict[str, Any]] = {}
     failed: list[str] = []
     force = replacing_changed_runs()  # lps experiment --force holds in the chains' processes too
-    with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
+    with ProcessPoolExecutor(jobs, mp_context=get_context("spawn"), initializer=exit_with_parent) as pool:
         futures, sizes = {}, {}
         for k, chain in enumerate(chains):
             f = logs / f"chain{k}.log"

@@ -37,11 +37,14 @@ DEFAULT_RESULTS = {
 METHOD_NAMES = {"BC (Diffusion Policy)": "BC"}
 
 
-def read_rows(path: str | Path) -> dict[tuple[str, str], float]:
-    """``{(method, demos): success %}`` of one experiment results file."""
+def read_results(path: str | Path) -> tuple[dict[tuple[str, str], float], dict[str, Any]]:
+    """One experiment results file, read once: its ``{(method, demos): success %}`` and where
+    they come from (the file, its evaluation split, None where it was written before the
+    protocol recorded one, and how many (variant, training seed) runs had not finished)."""
     path = Path(path)
     try:
-        rows = json.loads(path.read_text())["rows"]
+        doc = json.loads(path.read_text())
+        rows = doc["rows"]
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise LpsError(f"{path}: not an experiment results file with 'rows' ({e})") from None
     out = {}
@@ -52,14 +55,14 @@ def read_rows(path: str | Path) -> dict[tuple[str, str], float]:
             raise LpsError(f"{path}: a row lacks 'variant', 'label' or 'mean': {r}") from None
         method = label.split(": ", 1)[1] if label.startswith(f"{variant}: ") else label
         out[(METHOD_NAMES.get(method, method), variant)] = 100.0 * mean
-    return out
+    return out, {"file": str(path), "split": doc.get("split"), "not_finished": len(doc.get("not_finished") or [])}
 
 
 def gather(results: dict[str, str | Path | None]) -> dict[str, Any]:
     """``{task: results file or None}`` -> ``{"methods", "cells": {method: {demos: {task: %}}},
     "average": {method: {demos: (%, tasks)}}}`` (missing files count as no result)."""
-    found = {t: Path(p) for t, p in results.items() if p is not None and Path(p).exists()}
-    per_task = {t: read_rows(p) for t, p in found.items()}
+    read = {t: read_results(p) for t, p in results.items() if p is not None and Path(p).exists()}
+    per_task = {t: rows for t, (rows, _) in read.items()}
     methods: list[str] = []
     for rows in per_task.values():
         for m, _ in rows:
@@ -67,15 +70,8 @@ def gather(results: dict[str, str | Path | None]) -> dict[str, Any]:
                 methods.append(m)
     cells = {m: {d: {t: rows[(m, d)] for t, rows in per_task.items() if (m, d) in rows} for d in DEMOS} for m in methods}
     average = {m: {d: (sum(v.values()) / len(v), len(v)) if v else None for d, v in cells[m].items()} for m in methods}
-    sources = {t: source(p) for t, p in found.items()}
+    sources = {t: src for t, (_, src) in read.items()}
     return {"tasks": list(results), "methods": methods, "cells": cells, "average": average, "sources": sources}
-
-
-def source(path: Path) -> dict[str, Any]:
-    """Where a task's cells come from: the file, its evaluation split (None: written before the
-    protocol recorded one) and how many (variant, training seed) runs had not finished."""
-    doc = json.loads(Path(path).read_text())
-    return {"file": str(path), "split": doc.get("split"), "not_finished": len(doc.get("not_finished") or [])}
 
 
 def markdown(table: dict[str, Any]) -> str:
