@@ -53,7 +53,7 @@ def episodes_of(eval_dir: Path, method: str) -> dict:
     out, policy = {}, None
     for f in sorted((eval_dir / "per_seed").glob(f"{method}_seed*.json")):
         doc = json.loads(f.read_text())
-        policy = doc["key"]["checkpoints"]["policy"][0]
+        policy = doc["key"]["checkpoints"]["policy"]  # the policy checkpoint's digest
         r = doc["result"]
         out.update(zip(r["seeds"], zip(r["successes"], r["lengths"])))
     return {"policy": policy, "episodes": out}

@@ -23,7 +23,8 @@ for evaluation seed ``s`` in ``[0, 1_000_000)``. ``tests/lpstrain/test_protocol.
 the reset seeds of the streams never coincide. Every result file names its split. Writes to
 ``runs/<experiment>/eval/``: ``results.json``, ``results.md`` (the paper's table layout),
 ``success.png`` (bars with error bars), ``videos/<method>_seed<S>/episode_<I>_<outcome>.mp4`` and
-``per_seed/<method>_seed<S>.json`` (each job's result with what it depends on, reused by later runs).
+``per_seed/<method>_seed<S>.json`` (each job's result with what it depends on, reused by later runs, also
+from a copy of the run: the key holds checkpoint contents, not paths).
 Episodes run through :func:`lpstrain.policy.rollout.rollout_policy`, the same loop as the BC
 baseline's rollouts: steering methods only swap in their planner and observer. With
 ``eval.envs`` N > 1 a job's episodes run in N simulator processes side by side
@@ -36,7 +37,6 @@ seed, noise stream and history, so results (and ``per_seed`` reuse) do not depen
 from __future__ import annotations
 
 import functools
-import json
 from pathlib import Path
 from typing import Any
 
@@ -44,11 +44,11 @@ import numpy as np
 import torch
 
 from lpsdata.errors import LpsError
-from lpsdata.sim import EVAL_HORIZON, make_env_from_dataset
+from lpsdata.sim import EVAL_HORIZON, env_settings_from_spec, make_env_from_dataset
 from lpstrain.data import target_spec
 from lpstrain.policy.rollout import BatchPlanner, EnvPool, job_threads, rollout_batched, rollout_policy, torch_threads
 from lpstrain.report import write_results
-from lpstrain.runs import find_checkpoint, resolve_device, seed_everything
+from lpstrain.runs import cached_result, checkpoint_digest, find_checkpoint, keep_result, resolve_device, seed_everything
 from lpstrain.significance import steps_to_success
 from lpstrain.steering import Steering
 from lpstrain.training import load_checkpoint, require_done, value_run_name
@@ -161,21 +161,22 @@ class SteeringBatchPlanner(BatchPlanner):
         return self.steering.plan_many(histories, generators, [self.tracks[s] for s in slots])
 
 
+def job_stages(method: str) -> list[str]:
+    """The run directories whose checkpoints a method's evaluation loads."""
+    return ["policy"] if method == "bc" else ["policy", "finetune", value_run_name(method)]
+
+
 def job_key(cfg, method: str) -> dict[str, Any]:
-    """What a (method, seed) result depends on besides the seed: the evaluation settings and
-    the checkpoints it loads (path, size and modification time of their weights)."""
+    """What a (method, seed) result depends on besides the seed: the evaluation settings, the
+    simulator settings of the target dataset and the contents of the checkpoints it loads
+    (:func:`lpstrain.runs.checkpoint_digest`), not where they lie: a copied or moved run (or
+    store) reuses its results."""
     import dataclasses
 
     skip = {"methods", "seeds", "workers", "envs"} | (STEERING_SETTINGS if method == "bc" else set())
     settings = {k: v for k, v in dataclasses.asdict(cfg.eval).items() if k not in skip}
-    stages = ["policy"] if method == "bc" else ["policy", "finetune", value_run_name(method)]
-    ckpts = {}
-    for stage in stages:
-        weights = find_checkpoint(cfg.run_dir(stage)) / "model.safetensors"
-        st = weights.stat()
-        ckpts[stage] = [str(weights.resolve()), st.st_size, st.st_mtime_ns]
-    return {"method": method, "store": str(Path(cfg.store).resolve()), "target": cfg.data.target, "settings": settings,
-            "checkpoints": ckpts}
+    ckpts = {stage: checkpoint_digest(find_checkpoint(cfg.run_dir(stage))) for stage in job_stages(method)}
+    return {"method": method, "env": env_settings_from_spec(target_spec(cfg)), "settings": settings, "checkpoints": ckpts}
 
 
 def run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int | None = None,
@@ -247,10 +248,9 @@ def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> di
     for method in ec.methods:
         key = job_key(cfg, method)
         for seed in ec.seeds:
-            f = cache / f"{method}_seed{seed}.json"
-            old = json.loads(f.read_text()) if f.is_file() else None
-            if old is not None and old.get("key") == key:
-                done[method, seed] = old["result"]
+            res = cached_result(cache / f"{method}_seed{seed}.json", key)
+            if res is not None:
+                done[method, seed] = res
             else:
                 todo.append((method, seed, key))
 
@@ -258,10 +258,9 @@ def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> di
         return out_dir / "videos" / f"{method}_seed{seed}" if seed == ec.seeds[0] and ec.videos else None
 
     def keep(method: str, seed: int, key: dict[str, Any], res: dict[str, Any]) -> None:
-        cache.mkdir(parents=True, exist_ok=True)
-        tmp = cache / f".{method}_seed{seed}.tmp"
-        tmp.write_text(json.dumps({"key": key, "result": res}, indent=2))
-        tmp.replace(cache / f"{method}_seed{seed}.json")
+        sources = {"checkpoints": {s: str(find_checkpoint(cfg.run_dir(s))) for s in job_stages(method)},
+                   "store": str(Path(cfg.data.target_store or cfg.store).resolve())}
+        keep_result(cache / f"{method}_seed{seed}.json", key, res, sources)
         done[method, seed] = res
 
     workers = min(ec.workers, len(todo))

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import hashlib
 import json
 import os
 import random
@@ -540,3 +541,48 @@ def find_checkpoint(path: str | Path) -> Path:
         if (cand / "model.safetensors").is_file():
             return cand.resolve()
     raise LpsError(f"{p}: no checkpoint found (expected a run directory with checkpoints/last)")
+
+
+def cached_result(f: Path, key: dict[str, Any]) -> dict[str, Any] | None:
+    """The result kept in ``f`` (by :func:`keep_result`) when it was computed under ``key``; a
+    missing or unreadable file is no result (it is computed again)."""
+    try:
+        old = read_json(f)
+    except LpsError:
+        return None
+    return old["result"] if isinstance(old, dict) and old.get("key") == key and "result" in old else None
+
+
+def keep_result(f: Path, key: dict[str, Any], result: dict[str, Any], sources: dict[str, Any] | None = None) -> None:
+    """Keep ``result`` in ``f`` (atomically) with the ``key`` it was computed under and, for the
+    reader, the ``sources`` it came from (checkpoint paths: not part of the key, so a copied or
+    moved run reuses it)."""
+    f = Path(f)
+    f.parent.mkdir(parents=True, exist_ok=True)
+    tmp = f.with_name(f".{f.stem}.tmp")
+    tmp.write_text(json.dumps({"key": key, **({"sources": sources} if sources else {}), "result": result}, indent=2))
+    tmp.replace(f)
+
+
+_DIGESTS: dict[tuple[str, int, int], str] = {}
+
+
+def checkpoint_digest(ckpt: str | Path) -> str:
+    """SHA-256 of what loading a checkpoint reads (its weights, config, stats and meta; not its
+    training state): the same for a run copied or moved elsewhere, different for any other
+    checkpoint. Remembered per file state (path, size, modification time) in this process."""
+    files = sorted(f for f in Path(ckpt).iterdir() if f.is_file() and not f.name.startswith("."))
+    if not any(f.name == "model.safetensors" for f in files):
+        raise LpsError(f"{ckpt}: not a checkpoint (no model.safetensors)")
+    h = hashlib.sha256()
+    for f in files:
+        st = f.stat()
+        state = (str(f.resolve()), st.st_size, st.st_mtime_ns)
+        if state not in _DIGESTS:
+            fh = hashlib.sha256()
+            with f.open("rb") as src:
+                for block in iter(lambda: src.read(1 << 20), b""):
+                    fh.update(block)
+            _DIGESTS[state] = fh.hexdigest()
+        h.update(f"{f.name}\0{_DIGESTS[state]}\n".encode())
+    return h.hexdigest()

@@ -31,11 +31,11 @@ import numpy as np
 import torch
 
 from lpsdata.errors import LpsError
-from lpsdata.sim import make_env_from_dataset
+from lpsdata.sim import env_settings_from_spec, make_env_from_dataset
 from lpstrain.data import target_spec
 from lpstrain.distributed import barrier, init_distributed
 from lpstrain.policy.rollout import EnvPool, job_threads, rollout_batched, rollout_policy, torch_threads
-from lpstrain.runs import point_link, resolve_device, seed_everything
+from lpstrain.runs import cached_result, checkpoint_digest, keep_result, point_link, resolve_device, seed_everything
 from lpstrain.training import load_checkpoint, require_done
 
 DEV_SEED = 0
@@ -75,10 +75,11 @@ def choose(points: list[dict[str, Any]], select: str) -> int:
     raise LpsError(f"policy.select: unknown choice {select!r} (valid: last, best_dev)")
 
 
-def checkpoint_key(ckpt: Path, episodes: int, max_steps: int, base_seed: int, store: str, target: str | None) -> dict[str, Any]:
-    st = (ckpt / "model.safetensors").stat()
-    return {"checkpoint": [str(ckpt.resolve()), st.st_size, st.st_mtime_ns], "split": "dev", "episodes": episodes,
-            "max_steps": max_steps, "episode_seed_base": base_seed, "store": str(Path(store).resolve()), "target": target}
+def checkpoint_key(ckpt: Path, episodes: int, max_steps: int, base_seed: int, env: dict[str, Any]) -> dict[str, Any]:
+    """What a checkpoint's dev result depends on: its contents (not its path: a copied run
+    reuses its curve), the episodes and the simulator settings ``env`` of the target dataset."""
+    return {"checkpoint": checkpoint_digest(ckpt), "split": "dev", "episodes": episodes, "max_steps": max_steps,
+            "episode_seed_base": base_seed, "env": env}
 
 
 def rollout_checkpoints(cfg, ckpts: list[str], episodes: int, max_steps: int, base_seed: int,
@@ -155,19 +156,17 @@ def select_policy(cfg) -> Path:
     base = split_base_seed("dev", DEV_SEED)
     results: dict[int, dict[str, Any]] = {}
     todo = []
+    env = env_settings_from_spec(target_spec(cfg))
     for step, ckpt in ckpts:
-        key = checkpoint_key(ckpt, pc.select_episodes, max_steps, base, cfg.store, cfg.data.target)
-        f = out / f"step_{step:08d}.json"
-        old = json.loads(f.read_text()) if f.is_file() else None
-        if old is not None and old.get("key") == key:
-            results[step] = old["result"]
+        key = checkpoint_key(ckpt, pc.select_episodes, max_steps, base, env)
+        res = cached_result(out / f"step_{step:08d}.json", key)
+        if res is not None:
+            results[step] = res
         else:
             todo.append((step, ckpt, key))
 
     def keep(step: int, key: dict[str, Any], res: dict[str, Any]) -> None:
-        tmp = out / f".step_{step:08d}.tmp"
-        tmp.write_text(json.dumps({"key": key, "result": res}, indent=2))
-        tmp.replace(out / f"step_{step:08d}.json")
+        keep_result(out / f"step_{step:08d}.json", key, res, {"checkpoint": str(Path(dict(ckpts)[step]).resolve())})
         results[step] = res
 
     workers = min(cfg.eval.workers, len(todo))

@@ -144,6 +144,32 @@ def test_eval_reuses_finished_seeds_and_workers_give_the_same_results(tmp_path, 
     ev.evaluate(cfg, tmp_path / "one")
     assert sorted(ran) == [("lps", 0), ("lps", 1), ("lps", 2)]
 
+    # the runs, the store and the results copied elsewhere: nothing runs again (the key holds
+    # the checkpoints' contents and the simulator's settings, not where they lie)
+    import shutil
+
+    from safetensors.torch import load_file, save_file
+
+    from lpstrain.runs import find_checkpoint
+
+    moved = tmp_path / "moved"
+    shutil.copytree(root / "qs", moved, symlinks=True)
+    shutil.copytree(tmp_path / "one", moved / "one")
+    cfg.store, cfg.runs_dir = str(moved / "store.zarr"), str(moved / "runs")
+    ran.clear()
+    assert ev.evaluate(cfg, moved / "one")["methods"].keys() == {"bc", "lps"} and ran == []
+    # a retrained policy: every method that loads it runs again
+    weights = find_checkpoint(cfg.run_dir("policy")) / "model.safetensors"
+    assert str(moved) in str(weights)
+    w = load_file(str(weights))
+    name = sorted(w)[0]
+    w[name] = w[name] + 1
+    save_file(w, str(weights))
+    ev.evaluate(cfg, moved / "one")
+    assert sorted(ran) == [(m, s) for m in ("bc", "lps") for s in (0, 1, 2)]
+    kept = json.loads((moved / "one" / "per_seed" / "bc_seed0.json").read_text())
+    assert kept["sources"]["checkpoints"]["policy"] == str(weights.parent)
+
 
 def test_eval_in_several_simulator_processes_gives_the_same_results(tmp_path, quickstart):
     """eval.envs=2: the same per-episode results, videos and per_seed cache as eval.envs=1 (the

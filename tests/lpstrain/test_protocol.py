@@ -512,9 +512,9 @@ def test_grid_chains_share_no_run_directory():
 @pytest.mark.sim
 def test_tiny_grid_chains_side_by_side_then_one_job_reuses_everything(tiny_experiment, tmp_path):
     """The tiny grid with its LPS* rows, at `--jobs 2`: one chain per training seed in two
-    processes, each chain's output in its log; the stages the fixture trained are reused (its
-    evaluations run again: their cache is keyed by the checkpoints' paths), and a re-run at one
-    job trains and evaluates nothing and writes the same table."""
+    processes, each chain's output in its log; the stages and evaluations the fixture ran are
+    reused from the copied runs directory, and a re-run at one job trains and evaluates nothing
+    and writes the same table."""
     import os
     import shutil
 
@@ -526,8 +526,10 @@ def test_tiny_grid_chains_side_by_side_then_one_job_reuses_everything(tiny_exper
     manifest = tmp_path / "tiny_full.yaml"
     manifest.write_text(TINY.read_text())  # both rows: LPS-sim* (run by the fixture) and LPS*
     reused = sorted((tmp_path / "runs" / "lift_protocol_tiny_2").rglob("checkpoints/*/model.safetensors"))
+    evaluated = sorted((tmp_path / "runs" / "lift_protocol_tiny_2").rglob("per_seed/*.json"))
+    evaluated += sorted((tmp_path / "runs" / "lift_protocol_tiny_2").rglob("selection/step_*.json"))
     stamp = lambda files: {p: p.stat().st_mtime_ns for p in files}  # noqa: E731
-    before = stamp(reused)
+    before, before_eval = stamp(reused), stamp(evaluated)
     cwd = os.getcwd()
     os.chdir(tmp_path)
     try:
@@ -543,6 +545,7 @@ def test_tiny_grid_chains_side_by_side_then_one_job_reuses_everything(tiny_exper
         doc = json.loads((out / "results.json").read_text())
         assert [(r["method"], r["train_seeds"]) for r in doc["rows"]] == [("bc", [0, 1]), ("lps", [0, 1]), ("lps", [0, 1])]
         assert reused and stamp(reused) == before  # the fixture's row was not trained again
+        assert evaluated and stamp(evaluated) == before_eval  # nor evaluated again, in its copy
         for k in (0, 1):  # the LPS* rows ran in the chains: their own world model per training seed
             assert (tmp_path / "runs" / "lift_protocol_tiny_2_scratch" / "finetune" / f"seed{k}" / "done").is_file()
         everything = sorted((tmp_path / "runs").rglob("per_seed/*.json"))

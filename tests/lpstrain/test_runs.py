@@ -87,3 +87,46 @@ def test_a_run_copied_without_its_links_is_an_error_naming_the_link(tmp_path):
     assert not (flat.ckpt_dir / "00000003").exists()  # nothing written
     with pytest.raises(LpsError, match=r"checkpoints/selected is a directory, not a link"):
         point_selected(flat.root, 2)
+
+
+def test_checkpoint_digest_follows_contents_not_paths(tmp_path):
+    """What an evaluation's cache is keyed by: a copied checkpoint has the same digest; other
+    weights or stats change it, its training state does not."""
+    import shutil
+
+    import pytest
+
+    from lpsdata.errors import LpsError
+    from lpstrain.runs import checkpoint_digest
+
+    net = torch.nn.Linear(2, 2)
+    run = Run(tmp_path / "r")
+    run.save(1, {"net": net}, stats={"mean": [0.0]})
+    ck = run.ckpt_dir / "00000001"
+    shutil.copytree(run.root, tmp_path / "copy", symlinks=True)
+    copy = tmp_path / "copy" / "checkpoints" / "00000001"
+    d = checkpoint_digest(ck)
+    assert len(d) == 64 and checkpoint_digest(copy) == d == checkpoint_digest(find_checkpoint(tmp_path / "copy"))
+    (copy / "training_state" / "state.json").write_text('{"step": 7}')
+    assert checkpoint_digest(copy) == d  # resuming state is not what an evaluation loads
+    (copy / "stats.json").write_text('{"mean": [1.0]}')
+    assert checkpoint_digest(copy) != d
+    with torch.no_grad():
+        net.weight += 1
+    run.save(2, {"net": net}, stats={"mean": [0.0]})
+    assert checkpoint_digest(run.ckpt_dir / "00000002") != d
+    with pytest.raises(LpsError, match="no model.safetensors"):
+        checkpoint_digest(run.ckpt_dir / "00000001" / "training_state")
+
+
+def test_a_kept_result_is_read_back_only_under_its_key(tmp_path):
+    from lpstrain.runs import cached_result, keep_result
+
+    f = tmp_path / "per_seed" / "bc_seed0.json"
+    keep_result(f, {"a": 1}, {"success_rate": 0.5}, {"checkpoints": {"policy": "/somewhere"}})
+    assert cached_result(f, {"a": 1}) == {"success_rate": 0.5}
+    assert json.loads(f.read_text())["sources"] == {"checkpoints": {"policy": "/somewhere"}}
+    assert cached_result(f, {"a": 2}) is None and cached_result(tmp_path / "none.json", {"a": 1}) is None
+    f.write_text('{"key": {"a": 1}, "res')  # damaged: computed again, not an error
+    assert cached_result(f, {"a": 1}) is None
+    assert [p.name for p in f.parent.iterdir()] == ["bc_seed0.json"]  # no temporary left
