@@ -161,9 +161,10 @@ class SteeringBatchPlanner(BatchPlanner):
         return self.steering.plan_many(histories, generators, [self.tracks[s] for s in slots])
 
 
-def job_stages(method: str) -> list[str]:
-    """The run directories whose checkpoints a method's evaluation loads."""
-    return ["policy"] if method == "bc" else ["policy", "finetune", value_run_name(method)]
+def job_checkpoints(cfg, method: str) -> dict[str, Path]:
+    """``{stage: checkpoint directory}`` of what a method's evaluation loads."""
+    stages = ["policy"] if method == "bc" else ["policy", "finetune", value_run_name(method)]
+    return {stage: find_checkpoint(cfg.run_dir(stage)) for stage in stages}
 
 
 def job_key(cfg, method: str) -> dict[str, Any]:
@@ -175,7 +176,7 @@ def job_key(cfg, method: str) -> dict[str, Any]:
 
     skip = {"methods", "seeds", "workers", "envs"} | (STEERING_SETTINGS if method == "bc" else set())
     settings = {k: v for k, v in dataclasses.asdict(cfg.eval).items() if k not in skip}
-    ckpts = {stage: checkpoint_digest(find_checkpoint(cfg.run_dir(stage))) for stage in job_stages(method)}
+    ckpts = {stage: checkpoint_digest(ckpt) for stage, ckpt in job_checkpoints(cfg, method).items()}
     return {"method": method, "env": env_settings_from_spec(target_spec(cfg)), "settings": settings, "checkpoints": ckpts}
 
 
@@ -258,7 +259,7 @@ def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> di
         return out_dir / "videos" / f"{method}_seed{seed}" if seed == ec.seeds[0] and ec.videos else None
 
     def keep(method: str, seed: int, key: dict[str, Any], res: dict[str, Any]) -> None:
-        sources = {"checkpoints": {s: str(find_checkpoint(cfg.run_dir(s))) for s in job_stages(method)},
+        sources = {"checkpoints": {stage: str(ckpt) for stage, ckpt in job_checkpoints(cfg, method).items()},
                    "store": str(Path(cfg.data.target_store or cfg.store).resolve())}
         keep_result(cache / f"{method}_seed{seed}.json", key, res, sources)
         done[method, seed] = res

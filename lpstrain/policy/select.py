@@ -165,8 +165,9 @@ def select_policy(cfg) -> Path:
         else:
             todo.append((step, ckpt, key))
 
-    def keep(step: int, key: dict[str, Any], res: dict[str, Any]) -> None:
-        keep_result(out / f"step_{step:08d}.json", key, res, {"checkpoint": str(Path(dict(ckpts)[step]).resolve())})
+    def keep(item: tuple[int, Path, dict[str, Any]], res: dict[str, Any]) -> None:
+        step, ckpt, key = item
+        keep_result(out / f"step_{step:08d}.json", key, res, {"checkpoint": str(Path(ckpt).resolve())})
         results[step] = res
 
     workers = min(cfg.eval.workers, len(todo))
@@ -174,15 +175,15 @@ def select_policy(cfg) -> Path:
     if workers == 1:  # one simulator (or pool) for every checkpoint; each result kept as it comes
         with torch_threads(threads):
             rollout_checkpoints(cfg, [str(c) for _, c, _ in todo], pc.select_episodes, max_steps, base,
-                                on_result=lambda i, r: keep(todo[i][0], todo[i][2], r))
+                                on_result=lambda i, r: keep(todo[i], r))
     elif workers > 1:
         chunks = [todo[i::workers] for i in range(workers)]
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
             futures = {pool.submit(rollout_checkpoints, cfg, [str(c) for _, c, _ in chunk], pc.select_episodes, max_steps,
                                    base, i, threads): chunk for i, chunk in enumerate(chunks)}
             for fut in as_completed(futures):
-                for (step, _, key), r in zip(futures[fut], fut.result()):
-                    keep(step, key, r)
+                for item, r in zip(futures[fut], fut.result()):
+                    keep(item, r)
 
     metrics = read_metrics(run_dir)
     points, prev = [], 0
