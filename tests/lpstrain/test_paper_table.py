@@ -49,11 +49,19 @@ def test_the_default_lift_cells_are_the_protocols_table_and_say_so():
 
     from lpstrain.paper_table import DEFAULT_RESULTS
 
+    import json
+
     lift = Path(__file__).resolve().parents[2] / DEFAULT_RESULTS["Lift"]
+    doc = json.loads(lift.read_text())
     t = gather({"Lift": lift})
-    assert t["sources"]["Lift"]["split"] == "test" and t["sources"]["Lift"]["not_finished"] > 0
-    assert t["cells"]["BC"]["30 demos"]["Lift"] == pytest.approx(93.3, abs=0.05)
-    assert t["cells"]["LPS-sim*"]["30 demos"]["Lift"] == pytest.approx(81.3, abs=0.05)
+    assert t["sources"]["Lift"]["split"] == "test" == doc["split"]
+    assert t["sources"]["Lift"]["not_finished"] == len(doc["not_finished"]) > 0
+    # every row of the file is a cell, BC under its short name, in percent
+    for r in doc["rows"]:
+        method = r["label"].removeprefix(f"{r['variant']}: ")
+        method = {"BC (Diffusion Policy)": "BC"}.get(method, method)
+        assert t["cells"][method][r["variant"]]["Lift"] == pytest.approx(100 * r["mean"])
+    assert {"BC", "LPS-sim*"} <= set(t["methods"])
     assert "(test episodes; partial: " in markdown(t)
 
 
