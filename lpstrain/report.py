@@ -19,7 +19,7 @@ import numpy as np
 
 from lpsdata.errors import LpsError
 from lpstrain.policy.select import read_selection
-from lpstrain.significance import mcnemar_exact, mean_std, paired_bootstrap, steps_to_success
+from lpstrain.significance import bootstrap_mean, mcnemar_exact, mean_std, paired_bootstrap, steps_to_success
 from lpstrain.training import value_run_name
 
 LABELS = {"bc": "BC (Diffusion Policy)", "lps": "LPS", "vanilla": "LPS, vanilla value", "bootstrap": "LPS, bootstrap value"}
@@ -159,10 +159,18 @@ def paired_against(rows_eps: dict[tuple, tuple[bool, int]], bc_eps: dict[tuple, 
     b = [bc_eps[k][0] for k in keys]
     boot = paired_bootstrap(a, b, resamples=BOOTSTRAP_RESAMPLES, seed=BOOTSTRAP_SEED)
     mc = mcnemar_exact(a, b)
+    # steps to success on the episodes both solve: the same episodes on both sides, so a method
+    # that succeeds less often cannot look faster by keeping only its easy successes
+    both = [rows_eps[k][1] - bc_eps[k][1] for k in keys if rows_eps[k][0] and bc_eps[k][0]]
+    steps = None
+    if both:
+        sb = bootstrap_mean(both, resamples=BOOTSTRAP_RESAMPLES, seed=BOOTSTRAP_SEED)
+        steps = {"episodes": len(both), "diff": sb["diff"], "ci_low": sb["low"], "ci_high": sb["high"],
+                 "median_diff": float(np.median(both))}
     return {"pairs": len(keys), "diff": boot["diff"], "ci_low": boot["low"], "ci_high": boot["high"],
             "ci_level": boot["level"], "bootstrap": {"resamples": boot["resamples"], "seed": boot["seed"]},
             "mcnemar_p": mc["p"], "method_only": mc["a_only"], "bc_only": mc["b_only"], "both": mc["both"],
-            "neither": mc["neither"]}
+            "neither": mc["neither"], "steps_both_solved": steps}
 
 
 def paired_verdict(c: dict[str, Any], label: str) -> str:
@@ -181,12 +189,16 @@ def paired_markdown(rows: list[dict[str, Any]], split: str | None) -> list[str]:
     if not cmp:
         return []
     out = [f"### Against BC, paired over all {split or 'evaluation'} episodes", "",
-           "| Method | success − BC (points) | 95% paired bootstrap interval | McNemar exact p | method-only / BC-only | pairs |",
-           "|---|---|---|---|---|---|"]
+           "| Method | success − BC (points) | 95% paired bootstrap interval | McNemar exact p | method-only / BC-only | pairs "
+           "| steps to success − BC, episodes both solve: mean [95% interval], median (episodes) |",
+           "|---|---|---|---|---|---|---|"]
     for r in cmp:
         c = r["vs_bc"]
+        st = c.get("steps_both_solved")  # absent from results written before it was reported
+        steps = "-" if not st else (f"{st['diff']:+.1f} [{st['ci_low']:+.1f}, {st['ci_high']:+.1f}], "
+                                    f"{st['median_diff']:+.0f} ({st['episodes']})")
         out.append(f"| {r['label']} | {100 * c['diff']:+.1f} | [{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] "
-                   f"| {c['mcnemar_p']:.3g} | {c['method_only']} / {c['bc_only']} | {c['pairs']} |")
+                   f"| {c['mcnemar_p']:.3g} | {c['method_only']} / {c['bc_only']} | {c['pairs']} | {steps} |")
     out += ["", *(f"- {paired_verdict(r['vs_bc'], r['label'])}" for r in cmp), "",
             f"Bootstrap: {BOOTSTRAP_RESAMPLES} resamples of the paired episodes, seed {BOOTSTRAP_SEED}.", ""]
     return out

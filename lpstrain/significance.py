@@ -52,17 +52,17 @@ def mcnemar_exact(a: Sequence[bool], b: Sequence[bool]) -> dict[str, Any]:
     return {"a_only": a_only, "b_only": b_only, "both": int((a & b).sum()), "neither": int((~a & ~b).sum()), "p": p}
 
 
-def paired_bootstrap(a: Sequence[bool], b: Sequence[bool], resamples: int = 10000, level: float = 0.95,
-                     seed: int = 0) -> dict[str, Any]:
-    """Percentile bootstrap interval of the success difference ``mean(a) - mean(b)``,
+def bootstrap_mean(d: Sequence[float], resamples: int = 10000, level: float = 0.95, seed: int = 0) -> dict[str, Any]:
+    """Percentile bootstrap interval of the mean of paired differences ``d`` (one per pair),
     resampling the pairs with replacement. Returns ``{"diff", "low", "high", "level",
     "resamples", "seed"}``."""
-    a, b = _pairs(a, b)
+    d = np.asarray(d, dtype=np.float64)
+    if d.ndim != 1 or len(d) == 0:
+        raise LpsError(f"bootstrap: paired differences must be a non-empty 1-D sequence, got shape {d.shape}")
     if resamples < 1:
         raise LpsError(f"bootstrap resamples must be >= 1, got {resamples}")
     if not 0 < level < 1:
         raise LpsError(f"bootstrap level must be in (0, 1), got {level}")
-    d = a.astype(np.float64) - b.astype(np.float64)
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, len(d), size=(resamples, len(d)))
     means = d[idx].mean(axis=1)
@@ -70,6 +70,14 @@ def paired_bootstrap(a: Sequence[bool], b: Sequence[bool], resamples: int = 1000
     low, high = np.quantile(means, [tail, 1 - tail])
     return {"diff": float(d.mean()), "low": float(low), "high": float(high), "level": level,
             "resamples": resamples, "seed": seed}
+
+
+def paired_bootstrap(a: Sequence[bool], b: Sequence[bool], resamples: int = 10000, level: float = 0.95,
+                     seed: int = 0) -> dict[str, Any]:
+    """Percentile bootstrap interval of the success difference ``mean(a) - mean(b)``,
+    resampling the pairs with replacement (:func:`bootstrap_mean` of the per-pair differences)."""
+    a, b = _pairs(a, b)
+    return bootstrap_mean(a.astype(np.float64) - b.astype(np.float64), resamples, level, seed)
 
 
 def mean_std(values: Sequence[float]) -> tuple[float, float]:

@@ -60,6 +60,23 @@ def test_paired_bootstrap_hand_computed_interval_and_seeding():
         paired_bootstrap([], [])
 
 
+def test_steps_to_success_against_bc_count_only_the_episodes_both_solve():
+    from lpstrain.report import paired_against
+    from lpstrain.significance import bootstrap_mean
+
+    bc = {(0, 0): (True, 100), (0, 1): (True, 80), (0, 2): (False, 400), (0, 3): (True, 60)}
+    m = {(0, 0): (True, 70), (0, 1): (True, 60), (0, 2): (True, 50), (0, 3): (False, 400)}
+    st = paired_against(m, bc, "m")["steps_both_solved"]
+    # episodes 0 and 1: 70 - 100 and 60 - 80; the method's quick success on 2, which BC failed, does not count
+    assert (st["episodes"], st["diff"], st["median_diff"]) == (2, -25.0, -25.0)
+    assert -30.0 <= st["ci_low"] <= -25.0 <= st["ci_high"] <= -20.0
+    assert paired_against({(0, 0): (True, 10)}, {(0, 0): (False, 400)}, "m")["steps_both_solved"] is None
+    r = bootstrap_mean([3.0, 3.0])
+    assert (r["diff"], r["low"], r["high"]) == (3.0, 3.0, 3.0)
+    with pytest.raises(LpsError, match="non-empty"):
+        bootstrap_mean([])
+
+
 def test_mean_std_and_steps_to_success():
     assert mean_std([0.2, 0.4, 0.6]) == pytest.approx((0.4, math.sqrt(0.08 / 3)))
     s = steps_to_success([True, False, True, True], [10, 400, 30, 50])
@@ -342,6 +359,8 @@ def test_eval_results_pair_each_method_with_bc_and_say_what_they_show(tmp_path):
     assert json.loads((tmp_path / "results.json").read_text())["methods"]["lps"]["vs_bc"] == c
     md = (tmp_path / "results.md").read_text()
     assert "### Against BC, paired over all dev episodes" in md
+    assert "steps to success − BC, episodes both solve" in md and c["steps_both_solved"]["episodes"] == 2  # 40 vs 40
+    assert c["steps_both_solved"]["diff"] == 0.0
     assert f"- LPS is above BC on these 10 paired episodes: the 95% paired interval of the difference, " \
            f"[{100 * boot['low']:+.1f}, {100 * boot['high']:+.1f}] points, excludes 0" in md
     assert "- These 10 paired episodes cannot tell LPS, vanilla value from BC" in md
