@@ -167,16 +167,16 @@ def job_checkpoints(cfg, method: str) -> dict[str, Path]:
     return {stage: find_checkpoint(cfg.run_dir(stage)) for stage in stages}
 
 
-def job_key(cfg, method: str) -> dict[str, Any]:
+def job_key(cfg, method: str, checkpoints: dict[str, Path]) -> dict[str, Any]:
     """What a (method, seed) result depends on besides the seed: the evaluation settings, the
     simulator settings of the target dataset and the contents of the checkpoints it loads
-    (:func:`lpstrain.runs.checkpoint_digest`), not where they lie: a copied or moved run (or
-    store) reuses its results."""
+    (``checkpoints``, :func:`job_checkpoints`; :func:`lpstrain.runs.checkpoint_digest`), not
+    where they lie: a copied or moved run (or store) reuses its results."""
     import dataclasses
 
     skip = {"methods", "seeds", "workers", "envs"} | (STEERING_SETTINGS if method == "bc" else set())
     settings = {k: v for k, v in dataclasses.asdict(cfg.eval).items() if k not in skip}
-    ckpts = {stage: checkpoint_digest(ckpt) for stage, ckpt in job_checkpoints(cfg, method).items()}
+    ckpts = {stage: checkpoint_digest(ckpt) for stage, ckpt in checkpoints.items()}
     return {"method": method, "env": env_settings_from_spec(target_spec(cfg)), "settings": settings, "checkpoints": ckpts}
 
 
@@ -246,8 +246,12 @@ def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> di
     cache = out_dir / "per_seed"
     done: dict[tuple[str, int], dict[str, Any]] = {}
     todo: list[tuple[str, int, dict[str, Any]]] = []
+    store = str(Path(cfg.data.target_store or cfg.store).resolve())
+    sources: dict[str, dict[str, Any]] = {}  # per method: where its key's checkpoints and store lie
     for method in ec.methods:
-        key = job_key(cfg, method)
+        ckpts = job_checkpoints(cfg, method)
+        key = job_key(cfg, method, ckpts)
+        sources[method] = {"checkpoints": {stage: str(ckpt) for stage, ckpt in ckpts.items()}, "store": store}
         for seed in ec.seeds:
             res = cached_result(cache / f"{method}_seed{seed}.json", key)
             if res is not None:
@@ -259,9 +263,7 @@ def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> di
         return out_dir / "videos" / f"{method}_seed{seed}" if seed == ec.seeds[0] and ec.videos else None
 
     def keep(method: str, seed: int, key: dict[str, Any], res: dict[str, Any]) -> None:
-        sources = {"checkpoints": {stage: str(ckpt) for stage, ckpt in job_checkpoints(cfg, method).items()},
-                   "store": str(Path(cfg.data.target_store or cfg.store).resolve())}
-        keep_result(cache / f"{method}_seed{seed}.json", key, res, sources)
+        keep_result(cache / f"{method}_seed{seed}.json", key, res, sources[method])
         done[method, seed] = res
 
     workers = min(ec.workers, len(todo))

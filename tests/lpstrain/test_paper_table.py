@@ -47,9 +47,7 @@ def test_the_default_lift_cells_are_the_protocols_table_and_say_so():
     unfinished runs counted), not from the grid before the protocol."""
     from pathlib import Path
 
-    from lpstrain.paper_table import DEFAULT_RESULTS
-
-    import json
+    from lpstrain.paper_table import DEFAULT_RESULTS, METHOD_NAMES
 
     lift = Path(__file__).resolve().parents[2] / DEFAULT_RESULTS["Lift"]
     doc = json.loads(lift.read_text())
@@ -59,7 +57,7 @@ def test_the_default_lift_cells_are_the_protocols_table_and_say_so():
     # every row of the file is a cell, BC under its short name, in percent
     for r in doc["rows"]:
         method = r["label"].removeprefix(f"{r['variant']}: ")
-        method = {"BC (Diffusion Policy)": "BC"}.get(method, method)
+        method = METHOD_NAMES.get(method, method)
         assert t["cells"][method][r["variant"]]["Lift"] == pytest.approx(100 * r["mean"])
     assert {"BC", "LPS-sim*"} <= set(t["methods"])
     assert "(test episodes; partial: " in markdown(t)
