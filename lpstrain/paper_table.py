@@ -30,7 +30,7 @@ PAPER_AVERAGE = {"BC": (33.2, 57.3), "LPS-sim*": (35.9, 62.4), "LPS-mix*": (35.5
 # runs whose test evaluations have finished), not the retracted grid before the protocol
 # (lift_sim_cpu_experiment.json: one training run per row, BC not converged, a 120-step cap).
 DEFAULT_RESULTS = {
-    "Lift": "benchmarks/results/lift_sim_cpu_protocol/regenerated/table_so_far/results.json",
+    "Lift": "benchmarks/results/lift_sim_cpu_protocol/regenerated/table/results.json",
     "Can": "benchmarks/results/can_sim_cpu_experiment.json",
     "Square": "benchmarks/results/square_sim_cpu_experiment.json",
     "Transport": "benchmarks/results/transport_sim_cpu_experiment.json",

@@ -42,9 +42,20 @@ def test_gather_averages_the_tasks_with_results(tmp_path):
     assert "- Square: no results yet" in md and "- Transport: no results yet" in md
 
 
+def test_a_partial_table_says_how_many_runs_are_not_finished(tmp_path):
+    """A `lps experiment --finished` file lists its unfinished runs; the table says so under it."""
+    part = _results(tmp_path / "part.json", 0.9, 0.8, 0.85)
+    doc = json.loads(part.read_text())
+    doc.update(split="test", not_finished=[{"variant": "50 demos", "train_seed": 1}, {"variant": "50 demos", "train_seed": 2}])
+    part.write_text(json.dumps(doc))
+    t = gather({"Lift": part})
+    assert t["sources"]["Lift"]["not_finished"] == 2
+    assert f"- Lift: `{part}` (test episodes; partial: 2 (variant, training seed) runs not finished)" in markdown(t)
+
+
 def test_the_default_lift_cells_are_the_protocols_table_and_say_so():
-    """Without arguments Lift's cells come from the protocol's table so far (test episodes, its
-    unfinished runs counted), not from the grid before the protocol."""
+    """Without arguments Lift's cells come from the protocol's finished grid (test episodes, every
+    (variant, training seed) run done), not from the grid before the protocol."""
     from pathlib import Path
 
     from lpstrain.paper_table import DEFAULT_RESULTS, METHOD_NAMES
@@ -53,14 +64,15 @@ def test_the_default_lift_cells_are_the_protocols_table_and_say_so():
     doc = json.loads(lift.read_text())
     t = gather({"Lift": lift})
     assert t["sources"]["Lift"]["split"] == "test" == doc["split"]
-    assert t["sources"]["Lift"]["not_finished"] == len(doc["not_finished"]) > 0
+    assert t["sources"]["Lift"]["not_finished"] == len(doc.get("not_finished") or []) == 0
     # every row of the file is a cell, BC under its short name, in percent
     for r in doc["rows"]:
         method = r["label"].removeprefix(f"{r['variant']}: ")
         method = METHOD_NAMES.get(method, method)
         assert t["cells"][method][r["variant"]]["Lift"] == pytest.approx(100 * r["mean"])
-    assert {"BC", "LPS-sim*"} <= set(t["methods"])
-    assert "(test episodes; partial: " in markdown(t)
+    assert {"BC", "LPS-sim*", "LPS*"} <= set(t["methods"])
+    assert {"30 demos", "50 demos"} <= set(t["cells"]["BC"])
+    assert "(test episodes)" in markdown(t) and "partial" not in markdown(t)
 
 
 def test_bad_results_file_is_a_one_line_error(tmp_path, capsys):
