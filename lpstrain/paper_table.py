@@ -26,8 +26,8 @@ DEMOS = ("30 demos", "50 demos")
 # per-task numbers are not reproduced here.
 PAPER_AVERAGE = {"BC": (33.2, 57.3), "LPS-sim*": (35.9, 62.4), "LPS-mix*": (35.5, 63.4)}
 # The 2-core grids' results files (`lps experiment manifests/<task>_sim_cpu.yaml`); Lift's is
-# the protocol's table so far, regenerated on one machine with the LPS* rows (`--finished`: the
-# runs whose test evaluations have finished), not the retracted grid before the protocol
+# the protocol's finished grid, regenerated on one machine with the LPS* rows (the report of
+# `lps experiment manifests/lift_sim_cpu.yaml`), not the retracted grid before the protocol
 # (lift_sim_cpu_experiment.json: one training run per row, BC not converged, a 120-step cap).
 DEFAULT_RESULTS = {
     "Lift": "benchmarks/results/lift_sim_cpu_protocol/regenerated/table/results.json",
