@@ -178,6 +178,8 @@ def paired_verdict(c: dict[str, Any], label: str) -> str:
     lo, hi = 100 * c["ci_low"], 100 * c["ci_high"]
     ci = f"the 95% paired interval of the difference, [{lo:+.1f}, {hi:+.1f}] points,"
     tail = f"(McNemar p = {c['mcnemar_p']:.3g}; {c['method_only']} episodes only {label} solved, {c['bc_only']} only BC)"
+    if c.get("only_train_seeds"):
+        tail += f", on training seeds {', '.join(map(str, c['only_train_seeds']))} only (BC's others are not matched yet)"
     if lo > 0 or hi < 0:
         return f"{label} is {'above' if lo > 0 else 'below'} BC on these {c['pairs']} paired episodes: {ci} excludes 0 {tail}."
     return f"These {c['pairs']} paired episodes cannot tell {label} from BC: {ci} includes 0 {tail}."
@@ -204,8 +206,11 @@ def paired_markdown(rows: list[dict[str, Any]], split: str | None) -> list[str]:
     return out
 
 
-def experiment_rows(evals: list[tuple[Any, dict[str, Any]]]) -> list[dict[str, Any]]:
-    """One row per (variant, method) from ``[(SeedRun, evaluate() result)]``."""
+def experiment_rows(evals: list[tuple[Any, dict[str, Any]]], common_seeds: bool = False) -> list[dict[str, Any]]:
+    """One row per (variant, method) from ``[(SeedRun, evaluate() result)]``. With
+    ``common_seeds`` (a table of the runs finished so far, where a row may have fewer training
+    seeds than its BC), a method is paired with BC on the training seeds both have finished;
+    otherwise both must have the same episodes."""
     order: list[tuple[int, str]] = []
     by_row: dict[tuple[int, str], list[tuple[Any, dict[str, Any]]]] = {}
     for run, res in evals:
@@ -259,8 +264,17 @@ def experiment_rows(evals: list[tuple[Any, dict[str, Any]]]) -> list[dict[str, A
             continue
         ref = next((j for j, r in enumerate(rows) if r["method"] == "bc" and r["variant"] == row["variant"]), None)
         if ref is not None:
-            row["vs_bc"] = paired_against(episodes[i], episodes[ref], row["label"])
+            mine, bc = episodes[i], episodes[ref]
+            if common_seeds:
+                both = set(row["train_seeds"]) & set(rows[ref]["train_seeds"])
+                if not both:
+                    continue
+                mine = {k: v for k, v in mine.items() if k[0] in both}
+                bc = {k: v for k, v in bc.items() if k[0] in both}
+            row["vs_bc"] = paired_against(mine, bc, row["label"])
             row["vs_bc"]["bc_row"] = rows[ref]["label"]
+            if common_seeds and both != set(rows[ref]["train_seeds"]):
+                row["vs_bc"]["only_train_seeds"] = sorted(both)
     return rows
 
 
@@ -351,7 +365,7 @@ def write_experiment(evals: list[tuple[Any, dict[str, Any]]], out: Path, manifes
     """``results.json``, ``results.md``, ``success.png`` (and ``policy_curves.png``) of an experiment.
     A table of the runs finished so far names the others in ``not_finished`` (kept in the json,
     listed under the table)."""
-    rows = experiment_rows(evals)
+    rows = experiment_rows(evals, common_seeds=not_finished is not None)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     doc = {"manifest": manifest, "name": name, "task": task, "split": rows[0]["split"], "max_steps": rows[0]["max_steps"],

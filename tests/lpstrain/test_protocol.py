@@ -333,6 +333,22 @@ def test_experiment_report_statistics(tmp_path):
     evals[3][1]["methods"]["lps"]["per_seed"]["0"]["seeds"][0] += 1
     with pytest.raises(LpsError, match="not evaluated on the same episodes"):
         write_experiment(evals, tmp_path / "exp2", manifest=str(m), name="g", task="Lift_Panda")
+    evals[3][1]["methods"]["lps"]["per_seed"]["0"]["seeds"][0] -= 1
+    # a table of the runs finished so far: a row with fewer training seeds than its BC is paired
+    # with BC on the seeds both have, and says so; a finished table refuses that
+    part = [(r, res) for r, res in evals if r.index == 0 or r.train_seed == 0]
+    with pytest.raises(LpsError, match="not evaluated on the same episodes"):
+        write_experiment(part, tmp_path / "exp3", manifest=str(m), name="g", task="Lift_Panda")
+    rows = write_experiment(part, tmp_path / "exp3", manifest=str(m), name="g", task="Lift_Panda",
+                            not_finished=["d30 (lps_s), training seed 1", "d30 (lps_s), training seed 2"])
+    c = rows[2]["vs_bc"]
+    a = outcomes[1, "lps", 0][0] + outcomes[1, "lps", 0][1]
+    b = outcomes[0, "bc", 0][0] + outcomes[0, "bc", 0][1]
+    assert rows[2]["train_seeds"] == [0] and c["pairs"] == 10 and c["only_train_seeds"] == [0]
+    assert c["mcnemar_p"] == mcnemar_exact(a, b)["p"]
+    assert rows[1]["vs_bc"]["pairs"] == 30 and "only_train_seeds" not in rows[1]["vs_bc"]
+    md = (tmp_path / "exp3" / "results.md").read_text()
+    assert "on training seeds 0 only" in md and "Not finished yet" in md
 
 
 def test_eval_results_pair_each_method_with_bc_and_say_what_they_show(tmp_path):
