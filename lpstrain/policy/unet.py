@@ -11,6 +11,18 @@ import torch.nn.functional as F
 from torch import nn
 
 
+def mish(x: torch.Tensor) -> torch.Tensor:
+    """x * tanh(softplus(x)). Without gradients (sampling) as x * n / (n + 2) with
+    n = e^x (e^x + 2), the same function written with one exp: the same values to float rounding
+    and about 3x faster than ``F.mish`` on the CPU, where the UNet's sampling spends a fifth of
+    its time in it. With gradients (or in half precision, where e^x overflows), ``F.mish``."""
+    if torch.is_grad_enabled() or x.dtype not in (torch.float32, torch.float64):
+        return F.mish(x)
+    e = x.clamp(max=20.0).exp_()  # beyond 20, n / (n + 2) is 1 in float32
+    n = e.add(2.0).mul_(e)
+    return n.add(2.0).reciprocal_().mul_(n).mul_(x)
+
+
 class SinusoidalEmbedding(nn.Module):
     """(N,) diffusion steps -> (N, dim) sinusoidal features."""
 
@@ -25,16 +37,38 @@ class SinusoidalEmbedding(nn.Module):
         return torch.cat([ang.sin(), ang.cos()], dim=-1)
 
 
+class TemporalConv(nn.Conv1d):
+    """``nn.Conv1d`` (zero padding, no dilation or groups; the same parameters and state-dict
+    keys) computed as one matrix product over the unfolded windows: (N * T_out, C * K) x
+    (C * K, O). The action sequences here are 4-16 steps long, where the library's direct
+    convolution spends most of its time outside the arithmetic; as one GEMM the UNet's
+    training step and sampling take about a quarter less time on the CPU
+    (``benchmarks/speedup.py``), with the same outputs and gradients to float rounding."""
+
+    def __init__(self, cin: int, cout: int, kernel: int, stride: int = 1, padding: int = 0):
+        super().__init__(cin, cout, kernel, stride=stride, padding=padding)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        n, c, _ = x.shape
+        o, _, k = self.weight.shape
+        p, st = self.padding[0], self.stride[0]
+        cols = F.pad(x, (p, p)).unfold(2, k, st)  # (N, C, T_out, K)
+        t = cols.shape[2]
+        cols = cols.permute(0, 2, 1, 3).reshape(n * t, c * k)
+        y = torch.addmm(self.bias, cols, self.weight.reshape(o, c * k).t())
+        return y.view(n, t, o).transpose(1, 2)
+
+
 class ConvBlock(nn.Module):
     """Conv1d -> GroupNorm -> Mish."""
 
     def __init__(self, cin: int, cout: int, kernel: int, groups: int):
         super().__init__()
-        self.conv = nn.Conv1d(cin, cout, kernel, padding=kernel // 2)
+        self.conv = TemporalConv(cin, cout, kernel, padding=kernel // 2)
         self.norm = nn.GroupNorm(groups, cout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.mish(self.norm(self.conv(x)))
+        return mish(self.norm(self.conv(x)))
 
 
 class FiLMResBlock(nn.Module):
@@ -83,7 +117,7 @@ class ConditionalUnet1D(nn.Module):
             self.down.append(nn.ModuleList([
                 FiLMResBlock(cin, cout, gdim, kernel, groups),
                 FiLMResBlock(cout, cout, gdim, kernel, groups),
-                nn.Identity() if last else nn.Conv1d(cout, cout, 3, 2, 1),
+                nn.Identity() if last else TemporalConv(cout, cout, 3, 2, 1),
             ]))
         mid = down_dims[-1]
         self.mid = nn.ModuleList([FiLMResBlock(mid, mid, gdim, kernel, groups), FiLMResBlock(mid, mid, gdim, kernel, groups)])
@@ -108,7 +142,7 @@ class ConditionalUnet1D(nn.Module):
             raise ValueError(f"{n} rows of actions for {m} condition rows: each row needs one, or groups of equal size")
         # sampling B plans per observation passes each condition once: its B consecutive rows
         # share the condition and the diffusion step, so FiLM runs on M rows, not N
-        g = F.mish(torch.cat([self.step_embed(k[:: n // m]), cond], dim=-1))
+        g = mish(torch.cat([self.step_embed(k[:: n // m]), cond], dim=-1))
         h = x.transpose(1, 2)
         skips = []
         for res1, res2, down in self.down:
