@@ -206,6 +206,20 @@ def paired_markdown(rows: list[dict[str, Any]], split: str | None) -> list[str]:
     return out
 
 
+def between_methods_markdown(rows: list[dict[str, Any]]) -> list[str]:
+    """The table of :func:`pair_methods`' comparisons (none: no lines)."""
+    pairs = [(r, c) for r in rows for c in r.get("vs_rows", [])]
+    if not pairs:
+        return []
+    out = ["### Between methods of one row group, paired over the episodes both were evaluated on", "",
+           "| Method | against | difference (points) | 95% paired bootstrap interval | McNemar exact p "
+           "| method-only / other-only | pairs |", "|---|---|---|---|---|---|---|"]
+    for r, c in pairs:
+        out.append(f"| {r['label']} | {c['other']} | {100 * c['diff']:+.1f} | [{100 * c['ci_low']:+.1f}, "
+                   f"{100 * c['ci_high']:+.1f}] | {c['mcnemar_p']:.3g} | {c['method_only']} / {c['bc_only']} | {c['pairs']} |")
+    return out + [""]
+
+
 def experiment_rows(evals: list[tuple[Any, dict[str, Any]]], common_seeds: bool = False) -> list[dict[str, Any]]:
     """One row per (variant, method) from ``[(SeedRun, evaluate() result)]``. With
     ``common_seeds`` (a table of the runs finished so far, where a row may have fewer training
@@ -275,7 +289,27 @@ def experiment_rows(evals: list[tuple[Any, dict[str, Any]]], common_seeds: bool 
             row["vs_bc"]["bc_row"] = rows[ref]["label"]
             if common_seeds and both != set(rows[ref]["train_seeds"]):
                 row["vs_bc"]["only_train_seeds"] = sorted(both)
+    pair_methods(rows, episodes)
     return rows
+
+
+def pair_methods(rows: list[dict[str, Any]], episodes: dict[int, dict[tuple, tuple[bool, int]]]) -> None:
+    """Each method row against every earlier method row of its variant label (e.g. LPS* against
+    LPS-sim*, or eef and no-action pretraining against flow), paired on the training seeds and
+    episodes both have: ``row["vs_rows"]``, a list of :func:`paired_against` results with
+    ``other`` naming the earlier row (``method_only`` counts this row's lone successes)."""
+    for j, row in enumerate(rows):
+        if row["method"] == "bc":
+            continue
+        for i in range(j):
+            other = rows[i]
+            if other["method"] == "bc" or other["variant"] != row["variant"]:
+                continue
+            common = set(episodes[i]) & set(episodes[j])
+            if not common:
+                continue
+            c = paired_against({k: episodes[j][k] for k in common}, {k: episodes[i][k] for k in common}, row["label"])
+            row.setdefault("vs_rows", []).append({**c, "other": other["label"]})
 
 
 def experiment_markdown(rows: list[dict[str, Any]], name: str, task: str) -> str:
@@ -285,6 +319,7 @@ def experiment_markdown(rows: list[dict[str, Any]], name: str, task: str) -> str
            f"episodes are the same for every method (paired).", "",
            results_table(rows, task, "training seeds")]
     out += paired_markdown(rows, split)
+    out += between_methods_markdown(rows)
     pol = [r for r in rows if r["policy"] and r["method"] == "bc"]
     if pol:
         out += ["### Policy checkpoints, chosen on dev episodes", "",

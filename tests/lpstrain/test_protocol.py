@@ -320,11 +320,20 @@ def test_experiment_report_statistics(tmp_path):
         assert c["pairs"] == 30 and c["mcnemar_p"] == mcnemar_exact(a, b)["p"]
         boot = paired_bootstrap(a, b, resamples=10000, seed=0)
         assert (c["diff"], c["ci_low"], c["ci_high"]) == (boot["diff"], boot["low"], boot["high"])
+    # the second steered row of the group against the first, paired over the same 30 episodes
+    a = [x for k in (0, 1, 2) for s in (0, 1) for x in outcomes[1, "lps", k][s]]
+    b = [x for k in (0, 1, 2) for s in (0, 1) for x in outcomes[0, "lps", k][s]]
+    (c,) = lps_s["vs_rows"]
+    assert "vs_rows" not in lps and "vs_rows" not in bc and c["other"] == lps["label"] and c["pairs"] == 30
+    boot = paired_bootstrap(a, b, resamples=10000, seed=0)
+    assert (c["diff"], c["ci_low"], c["ci_high"], c["mcnemar_p"]) == (boot["diff"], boot["low"], boot["high"],
+                                                                     mcnemar_exact(a, b)["p"])
     assert lps["value"]["per_train_seed"]["0"] == {"value/cos_sim": 0.9, "value/penalty": -0.02}
     assert lps["value"]["per_train_seed"]["1"] == {"value/penalty": -0.04, "value/return_expert": 1.5}
     assert lps["value"]["mean"]["value/penalty"] == pytest.approx(-0.03)
     md = (tmp_path / "exp" / "results.md").read_text()
     assert "test episodes (horizon 400)" in md and "McNemar" in md and "value/cos_sim" in md
+    assert f"| {lps_s['label']} | {lps['label']} | {100 * c['diff']:+.1f} |" in md
     assert f"| d30: LPS | {100 * lps['mean']:.1f} ± {100 * lps['std']:.1f} |" in md
     doc = json.loads((tmp_path / "exp" / "results.json").read_text())
     assert doc["split"] == "test" and doc["rows"][1]["vs_bc"]["bc_row"] == "d30: BC (Diffusion Policy)"
@@ -348,6 +357,7 @@ def test_experiment_report_statistics(tmp_path):
     assert c["mcnemar_p"] == mcnemar_exact(a, b)["p"]
     assert rows[1]["vs_bc"]["pairs"] == 30 and "only_train_seeds" not in rows[1]["vs_bc"]
     md = (tmp_path / "exp3" / "results.md").read_text()
+    assert rows[2]["vs_rows"][0]["pairs"] == 10  # against the first steered row on training seed 0
     assert "on training seeds 0 only" in md and "Not finished yet" in md
 
 
