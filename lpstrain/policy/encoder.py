@@ -74,10 +74,12 @@ class ImageEncoder(nn.Module):
         c0 = channels[0]
         # ResNet layout: a stride-2 stem and a max-pool bring 76 px crops to 19 px before the first
         # stage (stages at 19, 10, 5, 3 px); convolutions at full resolution would dominate the cost
-        stem = [nn.Conv2d(3, c0, 3, 2, 1, bias=False), nn.GroupNorm(_groups(c0), c0), nn.ReLU()]
+        # (ReLU after the max-pool: the same values and gradients as before it, since ReLU is
+        # monotonic, on a quarter of the pixels)
+        stem = [nn.Conv2d(3, c0, 3, 2, 1, bias=False), nn.GroupNorm(_groups(c0), c0)]
         if stem_pool:
             stem.append(nn.MaxPool2d(3, 2, 1))
-        self.stem = nn.Sequential(*stem)
+        self.stem = nn.Sequential(*stem, nn.ReLU())
         blocks = []
         cin = c0
         for i, c in enumerate(channels):

@@ -308,38 +308,3 @@ def test_unet_shares_one_condition_row_over_its_samples():
     with pytest.raises(ValueError, match="condition rows"):
         unet(x, k, torch.randn(3, 6))
 
-
-@pytest.mark.parametrize("cin,cout,kernel,stride,padding,length", [(3, 16, 5, 1, 2, 16), (16, 16, 3, 2, 1, 16),
-                                                                   (32, 32, 5, 1, 2, 4), (32, 8, 3, 2, 1, 5)])
-def test_temporal_conv_is_conv1d_with_its_parameters(cin, cout, kernel, stride, padding, length):
-    """The UNet's GEMM convolution gives nn.Conv1d's outputs and gradients, and loads its state dict."""
-    from lpstrain.policy.unet import TemporalConv
-
-    torch.manual_seed(0)
-    ref = torch.nn.Conv1d(cin, cout, kernel, stride=stride, padding=padding)
-    conv = TemporalConv(cin, cout, kernel, stride, padding)
-    conv.load_state_dict(ref.state_dict())
-    x = torch.randn(4, cin, length, requires_grad=True)
-    y, y_ref = conv(x), ref(x)
-    assert y.shape == y_ref.shape
-    torch.testing.assert_close(y, y_ref, rtol=1e-5, atol=1e-5)
-    g = torch.randn_like(y_ref)
-    grads = torch.autograd.grad(y, (x, conv.weight, conv.bias), g)
-    grads_ref = torch.autograd.grad(y_ref, (x, ref.weight, ref.bias), g)
-    for a, b in zip(grads, grads_ref):
-        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
-
-
-def test_unet_mish_without_gradients_is_torchs_mish():
-    """The one-exp form used while sampling equals F.mish, also where e^x overflows; with
-    gradients (training) it is F.mish itself."""
-    from lpstrain.policy.unet import mish
-
-    x = torch.cat([torch.linspace(-30, 30, 2001), torch.tensor([-100.0, 100.0, 1e4])])
-    with torch.no_grad():
-        torch.testing.assert_close(mish(x), torch.nn.functional.mish(x), rtol=1e-5, atol=1e-6)
-        assert torch.isnan(mish(torch.tensor([float("nan")]))).all()
-    xg = x.clone().requires_grad_(True)
-    (g,) = torch.autograd.grad(mish(xg).sum(), xg)
-    (g_ref,) = torch.autograd.grad(torch.nn.functional.mish(xg).sum(), xg)
-    torch.testing.assert_close(g, g_ref)

@@ -1,13 +1,15 @@
-"""The policy encoder's speed-ups keep its numbers: per-image slicing crops take the pixels a
-batched gather takes, cropping before the float conversion gives the values of converting
-first, and channels-last convolutions give the contiguous layout's features, gradients and
-training losses to float tolerance."""
+"""The policy's speed-ups keep its numbers: per-image slicing crops take the pixels a batched
+gather takes, cropping before the float conversion gives the values of converting first,
+channels-last convolutions give the contiguous layout's features, gradients and training losses
+to float tolerance, the stem's ReLU after its max-pool gives the values of before it, and the
+UNet's GEMM convolutions and sampling Mish are nn.Conv1d's and F.mish's."""
 
 from __future__ import annotations
 
 import copy
 
 import numpy as np
+import pytest
 import torch
 
 from lpsdata.stats import Normalizer
@@ -135,3 +137,60 @@ def test_bfloat16_autocast_keeps_the_loss_curve_on_a_fixed_batch():
     f32, bf16 = np.array(curves["float32"]), np.array(curves["bfloat16"])
     assert f32[-1] < 0.5 * f32[0] and bf16[-1] < 0.5 * bf16[0]
     np.testing.assert_allclose(bf16, f32, rtol=0.02)  # the same curve, to bfloat16's precision
+
+
+@pytest.mark.parametrize("cin,cout,kernel,stride,padding,length", [(3, 16, 5, 1, 2, 16), (16, 16, 3, 2, 1, 16),
+                                                                   (32, 32, 5, 1, 2, 4), (32, 8, 3, 2, 1, 5)])
+def test_temporal_conv_is_conv1d_with_its_parameters(cin, cout, kernel, stride, padding, length):
+    """The UNet's GEMM convolution gives nn.Conv1d's outputs and gradients, and loads its state dict."""
+    from lpstrain.policy.unet import TemporalConv
+
+    torch.manual_seed(0)
+    ref = torch.nn.Conv1d(cin, cout, kernel, stride=stride, padding=padding)
+    conv = TemporalConv(cin, cout, kernel, stride, padding)
+    conv.load_state_dict(ref.state_dict())
+    x = torch.randn(4, cin, length, requires_grad=True)
+    y, y_ref = conv(x), ref(x)
+    assert y.shape == y_ref.shape
+    torch.testing.assert_close(y, y_ref, rtol=1e-5, atol=1e-5)
+    g = torch.randn_like(y_ref)
+    grads = torch.autograd.grad(y, (x, conv.weight, conv.bias), g)
+    grads_ref = torch.autograd.grad(y_ref, (x, ref.weight, ref.bias), g)
+    for a, b in zip(grads, grads_ref):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+
+
+def test_unet_mish_without_gradients_is_torchs_mish():
+    """The one-exp form used while sampling equals F.mish, also where e^x overflows; with
+    gradients (training) it is F.mish itself."""
+    from lpstrain.policy.unet import mish
+
+    x = torch.cat([torch.linspace(-30, 30, 2001), torch.tensor([-100.0, 100.0, 1e4])])
+    with torch.no_grad():
+        torch.testing.assert_close(mish(x), torch.nn.functional.mish(x), rtol=1e-5, atol=1e-6)
+        assert torch.isnan(mish(torch.tensor([float("nan")]))).all()
+    xg = x.clone().requires_grad_(True)
+    (g,) = torch.autograd.grad(mish(xg).sum(), xg)
+    (g_ref,) = torch.autograd.grad(torch.nn.functional.mish(xg).sum(), xg)
+    torch.testing.assert_close(g, g_ref)
+
+
+
+def test_stem_relu_after_the_max_pool_is_relu_before_it():
+    """The stem as conv -> GroupNorm -> max-pool -> ReLU gives the features and gradients of
+    conv -> GroupNorm -> ReLU -> max-pool (the ResNet order), with the same parameters."""
+    torch.manual_seed(0)
+    enc = ImageEncoder([8, 16], num_keypoints=4, feature_dim=6)
+    with torch.no_grad():
+        enc.stem[1].weight.uniform_(-1.5, 1.5)  # negative GroupNorm scales too
+    conv, norm = enc.stem[0], enc.stem[1]
+    resnet_order = torch.nn.Sequential(conv, norm, torch.nn.ReLU(), torch.nn.MaxPool2d(3, 2, 1))
+    x = torch.randn(3, 3, 30, 30)
+    got, ref = enc.stem(x), resnet_order(x)
+    torch.testing.assert_close(got, ref)
+    g = torch.randn_like(ref)
+    ga = torch.autograd.grad(got, (conv.weight, norm.weight, norm.bias), g)
+    gb = torch.autograd.grad(resnet_order(x), (conv.weight, norm.weight, norm.bias), g)
+    for a, b in zip(ga, gb):
+        torch.testing.assert_close(a, b)
+    assert list(enc.state_dict())[:3] == ["stem.0.weight", "stem.1.weight", "stem.1.bias"]  # checkpoints load
