@@ -14,7 +14,9 @@ between the two sides' losses at the same step (the speed-up's numerics: same ba
 
 Stages: ``policy`` (the ``small`` diffusion policy, two 84 px cameras + proprio, To=2, batch
 ``--batch``), ``world_model`` (the world model of ``manifests/lift_sim_cpu.yaml``: 64 px,
-deter 256, batch 8 x 16, action input), ``value`` is not probed (its step is dominated by the
+deter 256, batch 8 x 16, action input), ``policy_sample`` (not a train step: one decision's
+sampling of ``--batch`` plans, 64 by default, as BC and the steering do it; its "losses" are a
+fixed random projection of the plans), ``value`` is not probed (its step is dominated by the
 world model's imagination, which ``world_model`` covers).
 """
 
@@ -95,6 +97,35 @@ def _policy_step(batch_size: int, amp: bool):
     return step
 
 
+def _policy_sample(plans: int, amp: bool):
+    """One decision's sampling: ``plans`` plans (DDIM, the preset's steps) for one observation of
+    two 84 px cameras, the observation encoded once. Returns a fixed random projection of the
+    plans (the numerics check: the same noise, so the same plans up to float rounding)."""
+    import numpy as np
+    import torch
+
+    from lpsdata.stats import Normalizer
+    from lpstrain.config import load_config
+    from lpstrain.policy.model import DiffusionPolicy
+
+    cfg = load_config(None, ["preset=small"]).policy
+    an = Normalizer({"min": [-1.0] * A, "max": [1.0] * A}, "minmax")
+    pn = Normalizer({"min": [-1.0] * P, "max": [1.0] * P}, "minmax")
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(cfg, CAMS, A, an, P, pn).eval()
+    rng = np.random.default_rng(0)
+    obs = {f"image_{c}": torch.from_numpy(rng.integers(0, 256, (1, 2, 84, 84, 3), dtype=np.uint8)) for c in CAMS}
+    obs["proprio"] = torch.from_numpy(rng.uniform(-1, 1, (1, 2, P)).astype(np.float32))
+    proj = torch.from_numpy(rng.normal(size=(plans, policy.pred_horizon, A)).astype(np.float32))
+
+    def step() -> float:
+        with _loop_autocast("policy", amp):
+            x = policy.sample(obs, num_samples=plans, generator=torch.Generator().manual_seed(0))
+        return float((x.float() * proj).sum())
+
+    return step
+
+
 def _world_model_step(batch_size: int, amp: bool):
     import numpy as np
     import torch
@@ -137,7 +168,7 @@ def _world_model_step(batch_size: int, amp: bool):
     return step
 
 
-PROBES = {"policy": (_policy_step, 64), "world_model": (_world_model_step, 8)}
+PROBES = {"policy": (_policy_step, 64), "world_model": (_world_model_step, 8), "policy_sample": (_policy_sample, 64)}
 
 
 def probe(stage: str, steps: int, batch_size: int | None, threads: int, amp: bool) -> dict:
