@@ -63,8 +63,8 @@ def _loop_autocast(stage: str, amp: bool):
     return autocast(cpu, True)
 
 
-def _policy_step(batch_size: int, amp: bool):
-    import numpy as np
+def _small_policy():
+    """The ``small`` diffusion policy of this tree (two cameras, proprio), built from seed 0."""
     import torch
 
     from lpsdata.stats import Normalizer
@@ -75,7 +75,14 @@ def _policy_step(batch_size: int, amp: bool):
     an = Normalizer({"min": [-1.0] * A, "max": [1.0] * A}, "minmax")
     pn = Normalizer({"min": [-1.0] * P, "max": [1.0] * P}, "minmax")
     torch.manual_seed(0)
-    policy = DiffusionPolicy(cfg, CAMS, A, an, P, pn)
+    return DiffusionPolicy(cfg, CAMS, A, an, P, pn)
+
+
+def _policy_step(batch_size: int, amp: bool):
+    import numpy as np
+    import torch
+
+    policy = _small_policy()
     policy.train()
     rng = np.random.default_rng(0)
     batch = {f"image_{c}": torch.from_numpy(rng.integers(0, 256, (batch_size, 2, 84, 84, 3), dtype=np.uint8)) for c in CAMS}
@@ -104,15 +111,7 @@ def _policy_sample(plans: int, amp: bool):
     import numpy as np
     import torch
 
-    from lpsdata.stats import Normalizer
-    from lpstrain.config import load_config
-    from lpstrain.policy.model import DiffusionPolicy
-
-    cfg = load_config(None, ["preset=small"]).policy
-    an = Normalizer({"min": [-1.0] * A, "max": [1.0] * A}, "minmax")
-    pn = Normalizer({"min": [-1.0] * P, "max": [1.0] * P}, "minmax")
-    torch.manual_seed(0)
-    policy = DiffusionPolicy(cfg, CAMS, A, an, P, pn).eval()
+    policy = _small_policy().eval()
     rng = np.random.default_rng(0)
     obs = {f"image_{c}": torch.from_numpy(rng.integers(0, 256, (1, 2, 84, 84, 3), dtype=np.uint8)) for c in CAMS}
     obs["proprio"] = torch.from_numpy(rng.uniform(-1, 1, (1, 2, P)).astype(np.float32))

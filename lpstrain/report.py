@@ -297,7 +297,8 @@ def pair_methods(rows: list[dict[str, Any]], episodes: dict[int, dict[tuple, tup
     """Each method row against every earlier method row of its variant label (e.g. LPS* against
     LPS-sim*, or eef and no-action pretraining against flow), paired on the training seeds and
     episodes both have: ``row["vs_rows"]``, a list of :func:`paired_against` results with
-    ``other`` naming the earlier row (``method_only`` counts this row's lone successes)."""
+    ``other`` naming the earlier row (``method_only`` counts this row's lone successes,
+    ``bc_only`` the earlier row's)."""
     for j, row in enumerate(rows):
         if row["method"] == "bc":
             continue

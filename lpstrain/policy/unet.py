@@ -41,9 +41,9 @@ class TemporalConv(nn.Conv1d):
     """``nn.Conv1d`` (zero padding, no dilation or groups; the same parameters and state-dict
     keys) computed as one matrix product over the unfolded windows: (N * T_out, C * K) x
     (C * K, O). The action sequences here are 4-16 steps long, where the library's direct
-    convolution spends most of its time outside the arithmetic; as one GEMM the UNet's
-    training step and sampling take about a quarter less time on the CPU
-    (``benchmarks/speedup.py``), with the same outputs and gradients to float rounding."""
+    convolution spends much of its time outside the arithmetic (the deepest level, 64x256x4 with
+    kernel 5, ran 1.5-1.7x faster as one GEMM on the CPU); the same outputs and gradients to
+    float rounding."""
 
     def __init__(self, cin: int, cout: int, kernel: int, stride: int = 1, padding: int = 0):
         super().__init__(cin, cout, kernel, stride=stride, padding=padding)

@@ -307,4 +307,3 @@ def test_unet_shares_one_condition_row_over_its_samples():
     torch.testing.assert_close(shared, repeated, rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="condition rows"):
         unet(x, k, torch.randn(3, 6))
-

@@ -175,7 +175,6 @@ def test_unet_mish_without_gradients_is_torchs_mish():
     torch.testing.assert_close(g, g_ref)
 
 
-
 def test_stem_relu_after_the_max_pool_is_relu_before_it():
     """The stem as conv -> GroupNorm -> max-pool -> ReLU gives the features and gradients of
     conv -> GroupNorm -> ReLU -> max-pool (the ResNet order), with the same parameters."""
