@@ -1,0 +1,93 @@
+# Which resolution of the agentview camera the world model needs to steer, on dev episodes:
+# lift_sim_cpu_camera.yaml found every third-person world model at 64 px 22-38 points below BC
+# (the value chose plans that close the gripper on air). This store renders Lift's Panda demos
+# at 128 px (the same demos as data/lift_sim.zarr: the same collection seed, so the same
+# trajectories), and two LPS* world models of the agentview camera (no pretraining) steer one
+# 30-demo policy trained on it: one at 128 px, one at 64 px (the same 128 px images resized), on
+# 50 dev episodes at the Lift horizon, beside that policy alone (BC).
+#
+#   lps experiment manifests/lift_sim_cpu_camera128.yaml
+#
+# Cost on two cores (one chain: the two rows share the policy): the store ~5 min, the policy
+# ~40 min, the 128 px finetune ~45 min and the 64 px one ~15 min, each value ~8 min, the three
+# dev evaluations ~30 min. Everything resumes.
+name: lift_sim_cpu_camera128
+store: data/lift_sim128.zarr
+preset: small
+seed: 0
+data:
+  pretrain: []
+  target: Lift_Panda
+  heldout_episodes: 0
+  camera: agentview
+  policy_cameras: [agentview, robot0_eye_in_hand]
+world_model:
+  image_size: 64
+  deter: 256
+  hidden: 256
+  stoch: 16
+  classes: 16
+  cnn_depth: 16
+  mlp_units: 128
+  flow_depth: 8
+  reward_bins: 63
+pretrain:
+  action_source: flow
+  steps: 2000
+  batch_size: 8
+  seq_len: 16
+  lr: 3.0e-4
+  log_every: 50
+  ckpt_every: 250
+finetune:
+  from_pretrained: true
+  action_norm: minmax
+  steps: 2000
+  batch_size: 8
+  seq_len: 16
+  lr: 3.0e-4
+  log_every: 50
+  ckpt_every: 250
+policy:
+  steps: 6000
+  batch_size: 32
+  lr: 3.0e-4
+  warmup_steps: 100
+  ema_decay: 0.995
+  log_every: 25
+  ckpt_every: 1000
+  select: best_dev
+  select_episodes: 20
+value:
+  mode: lps
+  horizon: 16
+  units: 64
+  layers: 2
+  steps: 500
+  batch_size: 16
+  log_every: 50
+  ckpt_every: 250
+eval:
+  split: dev
+  episodes: 25
+  seeds: [0, 1]
+  workers: 1  # one job at a time, its episodes in eval.envs (default 4) simulator processes
+  num_plans: 16
+  execute_steps: 8
+  videos: 1
+train_seeds: [2]
+store_recipe:
+  collect:
+    - {task: Lift, robot: Panda, episodes: 50, image_size: 128, seed: 0}
+  stats: true
+grid:
+  - label: "30 demos"
+    set: ["name=lift_sim_cpu_camera128_30", "data.target_episodes=30", "world_model.image_size=128",
+          "finetune.from_pretrained=false"]
+    methods: [bc, lps]
+    names: {lps: "LPS*, agentview 128 px"}
+  - label: "30 demos"
+    set: ["name=lift_sim_cpu_camera128_30_64px", "data.target_episodes=30", "finetune.from_pretrained=false",
+          "stage_dirs.policy=runs/lift_sim_cpu_camera128_30/policy"]
+    methods: [lps]
+    names: {lps: "LPS*, agentview 64 px"}
