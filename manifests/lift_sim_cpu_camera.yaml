@@ -128,3 +128,12 @@ grid:
           "stage_dirs.pretrain=runs/lift_sim_cpu_camera_agentview_crop/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_30/policy"]
     methods: [lps]
     names: {lps: "LPS-sim*, agentview workspace crop"}
+  # the agentview world model without pretraining (finetuned from scratch, the LPS* of the
+  # protocol's tables): on a 128 px store of the same demos (lift_sim_cpu_camera128.yaml) the
+  # agentview LPS* rows were within 4 points of BC, where the pretrained agentview row above is
+  # 26 below; this row asks the same of this store and this policy
+  - label: "30 demos"
+    set: ["name=lift_sim_cpu_camera_agentview_scratch", "data.target_episodes=30", "data.camera=agentview",
+          "finetune.from_pretrained=false", "stage_dirs.policy=runs/lift_sim_cpu_30/policy"]
+    methods: [lps]
+    names: {lps: "LPS*, agentview camera (no pretraining)"}
