@@ -8,9 +8,10 @@
 #
 #   lps experiment manifests/lift_sim_cpu_camera128.yaml
 #
-# Cost on two cores (one chain: the two rows share the policy): the store ~5 min, the policy
-# ~40 min, the 128 px finetune ~45 min and the 64 px one ~15 min, each value ~8 min, the three
-# dev evaluations ~30 min. Everything resumes.
+# Cost at one thread beside other runs (one chain: the two rows share the policy): the store
+# ~15 min, the policy ~55 min and its dev selection ~12 min, the 128 px finetune 57 min (1.2-1.7 s
+# per step) and the 64 px one 13 min, each value ~5 min, the three dev evaluations ~12 min.
+# Everything resumes.
 name: lift_sim_cpu_camera128
 store: data/lift_sim128.zarr
 preset: small
@@ -31,16 +32,8 @@ world_model:
   mlp_units: 128
   flow_depth: 8
   reward_bins: 63
-pretrain:
-  action_source: flow
-  steps: 2000
-  batch_size: 8
-  seq_len: 16
-  lr: 3.0e-4
-  log_every: 50
-  ckpt_every: 250
 finetune:
-  from_pretrained: true
+  from_pretrained: false  # LPS*: no pretraining (the store holds the target robot only)
   action_norm: minmax
   steps: 2000
   batch_size: 8
@@ -82,12 +75,11 @@ store_recipe:
   stats: true
 grid:
   - label: "30 demos"
-    set: ["name=lift_sim_cpu_camera128_30", "data.target_episodes=30", "world_model.image_size=128",
-          "finetune.from_pretrained=false"]
+    set: ["name=lift_sim_cpu_camera128_30", "data.target_episodes=30", "world_model.image_size=128"]
     methods: [bc, lps]
     names: {lps: "LPS*, agentview 128 px"}
   - label: "30 demos"
-    set: ["name=lift_sim_cpu_camera128_30_64px", "data.target_episodes=30", "finetune.from_pretrained=false",
+    set: ["name=lift_sim_cpu_camera128_30_64px", "data.target_episodes=30",
           "stage_dirs.policy=runs/lift_sim_cpu_camera128_30/policy"]
     methods: [lps]
     names: {lps: "LPS*, agentview 64 px"}
