@@ -9,6 +9,12 @@ With ``--reference`` (a checkout or git directory of real-stanford/diffusion_pol
 time; see ``benchmarks/dp_reference.py`` and ``policy_speed.py`` for the environment it needs)
 the reference's own ``predict_action`` of B plans (B copies of the observation, DDIM-10, same
 UNet sizes) is timed in the same loop, and the steering decision is reported against it.
+
+``--profile`` adds, per B, where the policy's sampling of the B plans goes (one pass under
+``torch.profiler``): the shares of its CPU time in matrix products (``addmm``/``mm``/``bmm``),
+convolutions, copies and everything else, and the matrix products' rate (GFLOP/s, from their
+shapes) beside the rate of the same core on the product that does most of the arithmetic, alone, and on
+a 1024^3 one, timed in the same run: how far the sampling's arithmetic is from the core's.
 """
 
 from __future__ import annotations
@@ -44,6 +50,65 @@ def best_of(fn, repeats: int) -> float:
     return min(times)
 
 
+MATMULS = ("aten::addmm", "aten::mm", "aten::bmm")
+
+
+def matmul_dims(name: str, shapes: list) -> tuple[int, int, int, int]:
+    """(batch, M, K, N) of one matrix-product op from its recorded input shapes."""
+    if name == "aten::addmm":  # (bias, (M, K), (K, N))
+        (m, k), (_, n) = shapes[1], shapes[2]
+        return 1, m, k, n
+    if name == "aten::mm":
+        (m, k), (_, n) = shapes[0], shapes[1]
+        return 1, m, k, n
+    (b, m, k), (_, _, n) = shapes[0], shapes[1]  # bmm
+    return b, m, k, n
+
+
+def gemm_rate(m: int, k: int, n: int, repeats: int) -> float:
+    """GFLOP/s of this core on one (M, K) x (K, N) float32 product."""
+    a, b = torch.randn(m, k), torch.randn(k, n)
+    reps = max(1, int(2e9 // (2.0 * m * k * n)))  # about 2 GFLOP per timing
+    t = best_of(lambda: [torch.mm(a, b) for _ in range(reps)], repeats)
+    return 2.0 * m * k * n * reps / t / 1e9
+
+
+def profile_sampling(sample, repeats: int) -> dict:
+    """Where one call of ``sample`` goes: op-kind shares of the self CPU time and the matrix
+    products' rate beside the core's on the one doing the most arithmetic, alone, and on a 1024^3
+    product."""
+    from torch.profiler import ProfilerActivity, profile
+
+    sample()
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        sample()
+    kinds = {"matmul": 0.0, "convolution": 0.0, "copy": 0.0, "other": 0.0}
+    flops, largest = 0.0, (0.0, None)
+    for e in prof.key_averages(group_by_input_shape=True):
+        t = e.self_cpu_time_total / 1e6
+        if e.key in MATMULS:
+            kinds["matmul"] += t
+            b, m, k, n = matmul_dims(e.key, e.input_shapes)
+            flops += 2.0 * b * m * k * n * e.count
+            if b * m * k * n * e.count > largest[0]:  # the product that does the most arithmetic
+                largest = (b * m * k * n * e.count, (b * m, k, n))
+        elif "convolution" in e.key:
+            kinds["convolution"] += t
+        elif e.key in ("aten::copy_", "aten::clone", "aten::contiguous"):
+            kinds["copy"] += t
+        else:
+            kinds["other"] += t
+    total = sum(kinds.values())
+    out = {f"share_{k}": v / total for k, v in kinds.items()}
+    out["profiled_cpu_s"] = total
+    out["matmul_gflops"] = flops / kinds["matmul"] / 1e9 if kinds["matmul"] else None
+    if largest[1] is not None:
+        out["largest_matmul_mkn"] = list(largest[1])
+        out["core_gflops_largest_matmul"] = gemm_rate(*largest[1], repeats)
+    out["core_gflops_1024"] = gemm_rate(1024, 1024, 1024, repeats)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--plans", type=int, nargs="+", default=[16, 64, 256])
@@ -52,6 +117,7 @@ def main() -> None:
     ap.add_argument("--preset", default="small")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--reference", default=None, help="checkout or git directory of real-stanford/diffusion_policy")
+    ap.add_argument("--profile", action="store_true", help="Also report where the policy's sampling goes (see above).")
     ap.add_argument("--out", default="benchmarks/results/steering_latency.json")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -92,6 +158,9 @@ def main() -> None:
             row["reference_sample_s"] = t_ref
             row["ratio_steering_over_reference_sampling"] = t_steer / t_ref
             row["ratio_sampling_over_reference_sampling"] = t_policy / t_ref
+        if args.profile:
+            with torch.no_grad():
+                row["policy_sample_profile"] = profile_sampling(lambda: policy.sample(batch, num_samples=B), args.repeats)
         out["rows"].append(row)
         print(json.dumps(row))
     try:
