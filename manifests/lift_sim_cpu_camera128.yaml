@@ -4,20 +4,27 @@
 # at 128 px (the same demos as data/lift_sim.zarr: the same collection seed, so the same
 # trajectories), and two LPS* world models of the agentview camera (no pretraining) steer one
 # 30-demo policy trained on it: one at 128 px, one at 64 px (the same 128 px images resized), on
-# 50 dev episodes at the Lift horizon, beside that policy alone (BC).
+# 50 dev episodes at the Lift horizon, beside that policy alone (BC). The last row is LPS-sim*
+# of the 64 px agentview model: pretrained on the agentview flow of the three other robots'
+# demos (IIWA, UR5e, Kinova3, rendered at 128 px like the target's), as the paper pretrains,
+# then finetuned and steering the same policy.
 #
 #   lps experiment manifests/lift_sim_cpu_camera128.yaml
 #
 # Cost at one thread beside other runs (one chain: the two rows share the policy): the store
 # ~15 min, the policy ~55 min and its dev selection ~12 min, the 128 px finetune 57 min (1.2-1.7 s
-# per step) and the 64 px one 13 min, each value ~5 min, the three dev evaluations ~12 min.
+# per step) and the 64 px one 13 min, each value ~5 min, the three dev evaluations ~12 min; for
+# the last row the other robots' 300 demos and their agentview flow, and a 64 px pretraining.
 # Everything resumes.
 name: lift_sim_cpu_camera128
 store: data/lift_sim128.zarr
 preset: small
 seed: 0
 data:
-  pretrain: []
+  pretrain:  # the last row's pretraining; the other rows start from scratch
+    - {dataset: Lift_IIWA, weight: 1.0}
+    - {dataset: Lift_UR5e, weight: 1.0}
+    - {dataset: Lift_Kinova3, weight: 1.0}
   target: Lift_Panda
   heldout_episodes: 0
   camera: agentview
@@ -32,8 +39,16 @@ world_model:
   mlp_units: 128
   flow_depth: 8
   reward_bins: 63
+pretrain:
+  action_source: flow
+  steps: 2000
+  batch_size: 8
+  seq_len: 16
+  lr: 3.0e-4
+  log_every: 50
+  ckpt_every: 250
 finetune:
-  from_pretrained: false  # LPS*: no pretraining (the store holds the target robot only)
+  from_pretrained: false  # LPS*: no pretraining, but in the last row
   action_norm: minmax
   steps: 2000
   batch_size: 8
@@ -72,6 +87,11 @@ train_seeds: [2]
 store_recipe:
   collect:
     - {task: Lift, robot: Panda, episodes: 50, image_size: 128, seed: 0}
+    - {task: Lift, robot: IIWA, episodes: 100, image_size: 128, seed: 0}
+    - {task: Lift, robot: UR5e, episodes: 100, image_size: 128, seed: 0}
+    - {task: Lift, robot: Kinova3, episodes: 100, image_size: 128, seed: 0}
+  flow:
+    - {camera: agentview, method: dis-medium}
   stats: true
 grid:
   - label: "30 demos"
@@ -83,3 +103,8 @@ grid:
           "stage_dirs.policy=runs/lift_sim_cpu_camera128_30/policy"]
     methods: [lps]
     names: {lps: "LPS*, agentview 64 px"}
+  - label: "30 demos"
+    set: ["name=lift_sim_cpu_camera128_sim_64px", "data.target_episodes=30", "finetune.from_pretrained=true",
+          "stage_dirs.policy=runs/lift_sim_cpu_camera128_30/policy"]
+    methods: [lps]
+    names: {lps: "LPS-sim*, agentview 64 px"}
