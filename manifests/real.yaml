@@ -11,10 +11,10 @@
 #   OXE=/path/to/tensorflow_datasets
 #   for ds in fractal20220817_data/0.1.0 bridge/0.1.0 taco_play/0.1.0 kuka/0.1.0; do
 #     lps ingest oxe --data-dir $OXE/$ds --store data/real.zarr --episodes 500 \
-#       --min-len 32 --max-len 300 --image-size 84 --camera-name primary=agentview
+#       --min-len 32 --max-len 300 --image-size 128 --camera-name primary=agentview
 #   done
 #   lps flow compute --store data/real.zarr --camera agentview --param still_threshold=6 --param still_radius=4
-#   lps collect robosuite --store data/sim.zarr --task Lift --robot Panda --episodes 100
+#   lps collect robosuite --store data/sim.zarr --task Lift --robot Panda --episodes 100 --image-size 128
 #   lps flow compute --store data/sim.zarr --camera agentview
 #
 # A real camera's sensor noise moves a fixed camera's static background: 0.4-1.0 px of flow for
@@ -24,10 +24,12 @@
 # Re-running an ingest resumes (episodes already in the store count towards --episodes).
 # bridge/0.1.0 of the current TFDS catalog and Octo's bridge_dataset both ingest as `bridge`.
 # Camera: the world model here sees the third-person `agentview` camera, the one OXE and
-# human video share. On Lift dev episodes no third-person world model tried so far steers as
-# well as the wrist one (agentview 68%, agentview + wrist from finetuning on 72%, wrist 94%,
-# BC 94%: benchmarks/results/lift_sim_cpu_camera/), so expect this setting to steer below BC
-# until one does.
+# human video share, at 64 px from images stored at 128 px: on Lift dev episodes the agentview
+# world model steered as well as BC only in a store rendered at 128 px (LPS*, no pretraining,
+# steering that store's policy: 92% against BC 94%; in the 84 px store 70% against 92%), and
+# pretraining it on the other robots' agentview flow lowered that to 78%
+# (benchmarks/results/lift_sim_cpu_camera128/, lift_sim_cpu_camera/).
+# So expect third-person pretraining to steer below BC until a setting is found where it helps.
 name: real
 store: data/real.zarr
 preset: small
