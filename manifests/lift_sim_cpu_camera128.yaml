@@ -14,7 +14,9 @@
 # Cost at one thread beside other runs (one chain: the two rows share the policy): the store
 # ~15 min, the policy ~55 min and its dev selection ~12 min, the 128 px finetune 57 min (1.2-1.7 s
 # per step) and the 64 px one 13 min, each value ~5 min, the three dev evaluations ~12 min; for
-# the last row the other robots' 300 demos and their agentview flow, and a 64 px pretraining.
+# the last row the other robots' 300 demos 32 min (5.6-6.9 s per demo), their agentview flow
+# 1.3 min (28,488 frames), the 64 px pretraining 19 min, its finetuning 18 min, value 3 min and
+# dev evaluation 7 min.
 # Everything resumes.
 name: lift_sim_cpu_camera128
 store: data/lift_sim128.zarr
