@@ -10,7 +10,9 @@ The same plans are also ranked by two scores that need no value (see ``world_mod
 the imagined states' similarity to the expert branch, which tells whether the world model
 itself tells plans apart, and the world model's reward head. ``chosen_minus_mean_plan`` is the
 signed per-dimension bias of the value's choice against the average plan (for Lift's OSC
-actions: x, y, z, three rotations, gripper), beside the demo's own bias.
+actions: x, y, z, three rotations, gripper), beside the demo's own bias; ``plan_spread`` is
+how much the sampled plans differ per dimension (their standard deviation across the B plans,
+averaged over the plan's steps and the decisions).
 
     python benchmarks/steering_choice.py runs/lift_sim_cpu_30 --store data/lift_sim.zarr \\
         [--value runs/lift_sim_cpu_30/value] [--episodes 30] [--plans 16] [--horizon 8]
@@ -64,7 +66,7 @@ def diagnose(policy_dir, wm_dir, value_dir, store, dataset: str = "Lift_Panda", 
     steer = Steering(wm, loaded_wm.normalizer, policy, loaded_value.model, num_plans=plans, horizon=horizon, context=context,
                      generator=torch.Generator().manual_seed(seed))
     rng = np.random.default_rng(seed)
-    rows, chosen_dev, expert_dev = [], [], []
+    rows, chosen_dev, expert_dev, spread = [], [], [], []
     with Store.open(store) as s:
         ds = s[dataset]
         for e in rng.choice(episodes, min(decisions, episodes), replace=False):
@@ -90,11 +92,13 @@ def diagnose(policy_dir, wm_dir, value_dir, store, dataset: str = "Lift_Panda", 
                 rows.append(row)
                 chosen_dev.append((d.plans[d.best] - d.plans.mean(0)).mean(0))
                 expert_dev.append((expert - d.plans.mean(0)).mean(0))
+                spread.append(d.plans.std(0).mean(0))
     summary = {k: round(float(np.nanmean([r[k] for r in rows])), 4) for k in rows[0]}
     return {"policy": str(policy_dir), "world_model": str(wm_dir), "value": str(value_dir), "decisions": len(rows),
             "plans": plans, "horizon": horizon, "context": context, "mean": summary,
             "chosen_minus_mean_plan": np.round(np.mean(chosen_dev, 0), 4).tolist(),
-            "expert_minus_mean_plan": np.round(np.mean(expert_dev, 0), 4).tolist()}
+            "expert_minus_mean_plan": np.round(np.mean(expert_dev, 0), 4).tolist(),
+            "plan_spread": np.round(np.mean(spread, 0), 4).tolist()}
 
 
 def main() -> None:
