@@ -13,8 +13,9 @@ UNet sizes) is timed in the same loop, and the steering decision is reported aga
 ``--profile`` adds, per B, where the policy's sampling of the B plans goes (one pass under
 ``torch.profiler``): the shares of its CPU time in matrix products (``addmm``/``mm``/``bmm``),
 convolutions, copies and everything else, and the matrix products' rate (GFLOP/s, from their
-shapes) beside the rate of the same core on the product that does most of the arithmetic, alone, and on
-a 1024^3 one, timed in the same run: how far the sampling's arithmetic is from the core's.
+shapes) beside the rate of the same core on the product that does most of the arithmetic,
+alone, and on a 1024^3 one, timed in the same run: how far the sampling's arithmetic is from
+the core's.
 """
 
 from __future__ import annotations

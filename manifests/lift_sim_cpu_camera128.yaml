@@ -11,7 +11,7 @@
 #
 #   lps experiment manifests/lift_sim_cpu_camera128.yaml
 #
-# Cost at one thread beside other runs (one chain: the two rows share the policy): the store
+# Cost at one thread beside other runs (one chain: the rows share the policy): the Panda demos
 # ~15 min, the policy ~55 min and its dev selection ~12 min, the 128 px finetune 57 min (1.2-1.7 s
 # per step) and the 64 px one 13 min, each value ~5 min, the three dev evaluations ~12 min; for
 # the last row the other robots' 300 demos 32 min (5.6-6.9 s per demo), their agentview flow
