@@ -354,16 +354,43 @@ def _independent(key: str) -> bool:
 def config_differences(old: dict[str, Any], new: dict[str, Any], stage: str | None = None) -> list[tuple[str, Any, Any]]:
     """``(key, old value, new value)`` for each setting of ``stage``'s run (:func:`stage_keys`;
     every key when ``stage`` is None) that differs between two resolved configs (as in
-    ``config.json``). A key that only one of them has (a field added or removed since the old
-    run was made) is not compared."""
-    a, b = _flatten(old, "", {}), _flatten(new, "", {})
+    ``config.json``). A field added since the old run was made counts with its default there
+    (the behaviour the old run had), so a new setting away from its default is a difference; a
+    field since removed is not compared. A mapping on one side against entries on the other
+    (``world_model.crop``: ``{}`` against a box) is a difference."""
+    a = _flatten(_with_defaults(old, ExperimentConfig().to_dict()), "", {})
+    b = _flatten(new, "", {})
     prefixes = None if stage is None else stage_keys(stage, new)
     out = []
-    for key in sorted(set(a) & set(b)):
+    for key in sorted(set(a) | set(b)):
         if _independent(key):
             continue
         if prefixes is not None and not any(key == p or key.startswith(p + ".") for p in prefixes):
             continue
-        if a[key] != b[key]:
-            out.append((key, a[key], b[key]))
+        if key in a and key in b:
+            if a[key] != b[key]:
+                out.append((key, a[key], b[key]))
+        elif key in b and (anc := _leaf_above(key, a)) is not None:
+            out.append((key, a[anc], b[key]))
+        elif key in a and (anc := _leaf_above(key, b)) is not None:
+            out.append((key, a[key], b[anc]))
     return out
+
+
+def _with_defaults(config: Any, defaults: Any) -> Any:
+    """``config`` with every key of ``defaults`` it lacks (recursively through mappings)."""
+    if not isinstance(config, dict) or not isinstance(defaults, dict):
+        return config
+    out = {k: _with_defaults(v, defaults.get(k)) for k, v in config.items()}
+    for k, v in defaults.items():
+        out.setdefault(k, v)
+    return out
+
+
+def _leaf_above(key: str, flat: dict[str, Any]) -> str | None:
+    """The key of ``flat`` that is a proper prefix of ``key`` (a mapping or list there), if any."""
+    parts = key.split(".")
+    for n in range(len(parts) - 1, 0, -1):
+        if (p := ".".join(parts[:n])) in flat:
+            return p
+    return None

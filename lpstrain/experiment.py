@@ -313,7 +313,9 @@ def report_finished(manifest: str | Path, overrides: list[str] | None = None) ->
             missing.append(f"{r.variant.label} ({r.cfg.name}), training seed {r.train_seed}: "
                            f"{', '.join(r.cfg.eval.methods)} not evaluated on {split} episodes yet")
     if not evals:
-        raise LpsError(f"{manifest}: no (variant, training seed) of the grid has finished its test evaluation yet")
+        splits = sorted({r.cfg.eval.split or REPORTED_SPLIT for r in grid_runs(manifest, overrides)})
+        raise LpsError(f"{manifest}: no (variant, training seed) of the grid has finished its evaluation on "
+                       f"{' / '.join(splits)} episodes yet")
     out = Path(base.runs_dir) / base.name / "experiment_partial"
     write_experiment(evals, out, manifest=str(manifest), name=base.name, task=base.data.target or "task",
                      not_finished=missing)

@@ -83,6 +83,9 @@ class Stream(enum.IntEnum):
     """The value stage's plan noise (drawn for the global batch)."""
     POLICY = 7
     """The policy's random crops, diffusion noise and diffusion steps (for the global batch)."""
+    VALUE_BANK = 8
+    """The value's plan bank: the plan noise of each block of windows while it is built, then
+    each step's draw of windows and plans from it (:class:`lpstrain.value.train.PlanBank`)."""
 
 
 def step_seed(seed: int, step: int, stream: Stream, rank: int = 0) -> int:

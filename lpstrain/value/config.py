@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from lpstrain.ranges import fraction, non_negative, non_negative_items, positive
+from lpstrain.ranges import FieldError, fraction, non_negative, non_negative_items, positive
 
 
 @dataclass
@@ -37,6 +37,16 @@ class ValueConfig:
     with its own penalty and the policy branch's loss averages over them (1: Algorithm 1 as
     published). At inference the value ranks ``eval.num_plans`` plans of one observation and the
     chosen one is the spread's extreme: more plans per window show the value that spread."""
+    plan_bank: int = 0
+    """0: every step samples its plans from the policy and imagines both branches (Algorithm 1
+    as published). ``K > 0``: before training, every window of the target dataset is imagined
+    once, with the expert's actions and with ``K`` policy plans, and each step draws its
+    windows and, per window, ``plans`` of its ``K`` plans from that bank. The world model and
+    the policy are frozen, so a window's features depend on its plan alone: a step is then the
+    value MLP's alone, and the paper's budget (20000 steps of 64 windows) takes minutes on a
+    CPU instead of hours. The bank holds ``windows x (K + 1) x (horizon + 1)`` float16 features
+    (the training header prints its size); the value sees K plans per window instead of a
+    fresh one at every visit."""
     steps: int = 3000
     """Gradient steps."""
     batch_size: int = 32
@@ -52,9 +62,12 @@ class ValueConfig:
 
     def __post_init__(self) -> None:
         positive(self, "horizon", "units", "plans", "steps", "batch_size", "lr", "log_every", "ckpt_every")
-        non_negative(self, "layers", "penalty_scale", "keep_checkpoints")
+        non_negative(self, "layers", "penalty_scale", "keep_checkpoints", "plan_bank")
         fraction(self, "gamma", "lam")
         fraction(self, "target_tau", zero=False)
+        if self.plan_bank and self.plans > self.plan_bank:
+            raise FieldError("plans", f"draws {self.plans} plans per window from a bank of {self.plan_bank} "
+                                      f"(value.plan_bank): use plans <= plan_bank")
 
 
 @dataclass

@@ -4,18 +4,21 @@ Each step: a batch of expert windows from the target dataset; the world model fi
 first ``context`` frames into ``s_t``; the policy samples ``value.plans`` plans (one as published)
 from the observation at ``t``; the expert actions and the plans are imagined from ``s_t`` (no
 gradient into the world model or the policy); :class:`RobustValue` regresses on the λ-returns of
-both branches.
+both branches. With ``value.plan_bank`` K > 0 (:class:`PlanBank`) every window is imagined once
+before training, with K plans, and the steps draw from that bank.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
 from lpsdata.errors import LpsError
-from lpsdata.loader import WindowDataset
+from lpsdata.loader import WindowDataset, collate
 from lpstrain.data import target_entry
 from lpstrain.distributed import Shard, barrier, data_parallel, finish, init_distributed, local_device, mean_over_ranks
 from lpstrain.metrics import StepTimer, announce, header, progress
@@ -68,6 +71,79 @@ def imagine_branches(wm, policy, normalizer, batch, horizon: int, generator=None
     return feat, feat_p, rewards
 
 
+@dataclass
+class PlanBank:
+    """Every window of a dataset imagined once, in both branches (:func:`imagine_branches`):
+    ``expert`` (N, H+1, F) and ``policy`` (N, K, H+1, F) features in float16, ``rewards`` (N, H).
+    The world model and the policy are frozen, so these are the features a step would compute
+    for the same window and plan; a step then only draws rows (:meth:`draw`)."""
+
+    expert: torch.Tensor
+    policy: torch.Tensor
+    rewards: torch.Tensor
+
+    BLOCK = 64
+    """Windows imagined per call while building (block ``b``'s plan noise is seeded by ``b``)."""
+
+    @classmethod
+    @torch.no_grad()
+    def build(cls, wm, policy, normalizer, dataset: WindowDataset, horizon: int, plans: int, seed: int,
+              num_workers: int = 0, show: bool = True) -> PlanBank:
+        """Imagine windows ``0 .. len(dataset) - 1`` in blocks of :attr:`BLOCK`, ``plans`` plans
+        each; the result depends on ``seed`` alone (not on ``num_workers``)."""
+        n = len(dataset)
+        blocks = torch.utils.data.DataLoader(dataset, batch_size=cls.BLOCK, shuffle=False, num_workers=num_workers,
+                                             collate_fn=collate)
+        expert = policy_feat = rewards = None
+        gen = torch.Generator(device="cpu")
+        bar = progress("value bank", n, 0, show)
+        bar.unit = "window"
+        row = 0
+        for b, batch in enumerate(blocks):
+            gen.manual_seed(step_seed(seed, b, Stream.VALUE_BANK))
+            feat, feat_p, rew = imagine_branches(wm, policy, normalizer, batch, horizon, generator=gen, plans=plans)
+            m = feat.shape[0]
+            if expert is None:  # sizes known from the first block
+                expert = torch.empty((n, *feat.shape[1:]), dtype=torch.float16)
+                policy_feat = torch.empty((n, plans, *feat.shape[1:]), dtype=torch.float16)
+                rewards = torch.empty((n, rew.shape[1]), dtype=torch.float32)
+            expert[row : row + m] = _half(feat)
+            policy_feat[row : row + m] = _half(feat_p).view(m, plans, *feat.shape[1:])
+            rewards[row : row + m] = rew.cpu()
+            row += m
+            bar.update(m)
+        bar.close()
+        return cls(expert, policy_feat, rewards)
+
+    @property
+    def nbytes(self) -> int:
+        return sum(t.numel() * t.element_size() for t in (self.expert, self.policy, self.rewards))
+
+    def draw(self, seed: int, step: int, batch_size: int, plans: int, shard: Shard | None = None,
+             device: torch.device | str = "cpu"):
+        """Step ``step``'s batch: ``batch_size`` windows drawn uniformly (as the step loader draws
+        them from one dataset), ``plans`` of each window's K plans (with replacement), both from
+        ``(seed, step)`` alone; under ``shard`` this rank's block of them. Returns what
+        :func:`imagine_branches` returns: (feat (b, H+1, F), feat_policy (b * plans, H+1, F),
+        rewards (b, H)) in float32."""
+        rng = np.random.default_rng(step_seed(seed, step, Stream.VALUE_BANK))
+        rows = rng.integers(0, self.expert.shape[0], batch_size)
+        picks = rng.integers(0, self.policy.shape[1], (batch_size, plans))
+        if shard is not None and shard.count > 1:
+            block = shard.block(batch_size // shard.count)
+            rows, picks = rows[block], picks[block]
+        rows_t, picks_t = torch.from_numpy(rows), torch.from_numpy(picks)
+        feat = self.expert[rows_t].to(device, torch.float32)
+        feat_p = self.policy[rows_t[:, None], picks_t].flatten(0, 1).to(device, torch.float32)
+        return feat, feat_p, self.rewards[rows_t].to(device)
+
+
+def _half(x: torch.Tensor) -> torch.Tensor:
+    if not torch.isfinite(x).all() or x.abs().max() > torch.finfo(torch.float16).max:
+        raise LpsError("the world model's features do not fit float16 (value.plan_bank): train with plan_bank=0")
+    return x.detach().to("cpu", torch.float16)
+
+
 def run_value(cfg) -> Path:
     """``lps train stage=value``: Algorithm 1 for ``value.steps`` steps (resumed from the run's
     last checkpoint). Under torchrun each rank imagines its block of every batch (plans drawn as
@@ -107,19 +183,31 @@ def run_value(cfg) -> Path:
     ckpts = Checkpoints(run, {"value": rv.value, "target": rv.target}, {"value": opt}, start=start_step, total=vc.steps,
                         every=vc.ckpt_every, keep_last=vc.keep_checkpoints, config=cfg.to_dict(),
                         stats={"action_normalizer": normalizer.to_json()}, meta=meta)
-    gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
-    loader = step_loader(dataset, vc.batch_size, vc.steps, start_step, cfg.seed, dist, "value.batch_size", cfg.data.num_workers)
     loss_fn = data_parallel(rv, device, dist, "loss")
+    extra = f"horizon {vc.horizon}, {vc.plans} plan(s) per window"
+    if vc.plan_bank:
+        # every rank builds the whole bank (the same, from the same seed) and takes its block of each step
+        bank = PlanBank.build(wm, policy, normalizer, dataset, vc.horizon, vc.plan_bank, cfg.seed, cfg.data.num_workers,
+                              show=dist.is_main)
+        extra += f" of a bank of {vc.plan_bank} ({len(dataset)} windows, {bank.nbytes / 2**20:.0f} MiB)"
+        steps = (bank.draw(cfg.seed, step, vc.batch_size, vc.plans, dist.shard, device) for step in range(start_step, vc.steps))
+    else:
+        gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
+        loader = step_loader(dataset, vc.batch_size, vc.steps, start_step, cfg.seed, dist, "value.batch_size",
+                             cfg.data.num_workers)
+
+        def imagined(step: int, batch):
+            gen.manual_seed(step_seed(cfg.seed, step, Stream.VALUE))  # the plan of step k depends only on k
+            return imagine_branches(wm, policy, normalizer, batch, vc.horizon, generator=gen, shard=dist.shard,
+                                    plans=vc.plans)
+
+        steps = (imagined(step, batch) for step, batch in enumerate(loader, start=start_step))
     announce(header(f"value ({vc.mode})", sum(p.numel() for p in rv.value.parameters()), device, dist.world_size, [entry],
-                    start_step, vc.steps, vc.batch_size, extra=f"horizon {vc.horizon}, {vc.plans} plan(s) per window"),
-             dist.is_main)
+                    start_step, vc.steps, vc.batch_size, extra=extra), dist.is_main)
     bar = progress(f"value ({vc.mode})", vc.steps, start_step, dist.is_main)
     timer = StepTimer()
     done = start_step
-    for step, batch in enumerate(loader, start=start_step):
-        gen.manual_seed(step_seed(cfg.seed, step, Stream.VALUE))  # the plan of step k depends only on k
-        feat, feat_p, rewards = imagine_branches(wm, policy, normalizer, batch, vc.horizon, generator=gen, shard=dist.shard,
-                                                 plans=vc.plans)
+    for step, (feat, feat_p, rewards) in enumerate(steps, start=start_step):
         loss, metrics = loss_fn(feat, feat_p, rewards)
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -523,3 +523,24 @@ def test_field_errors_survive_a_process_boundary():
 
     e = pickle.loads(pickle.dumps(FieldError("steps", "must be > 0, got 0")))
     assert (e.field, str(e)) == ("steps", "steps: must be > 0, got 0")
+
+
+def test_a_setting_added_since_a_run_counts_with_its_default():
+    """A run made before a field existed was made with the field's default behaviour: reused
+    by a config that keeps the default, refused by one that changes it."""
+    old = _cfg_dict()
+    del old["value"]["plan_bank"]
+    assert config_differences(old, _cfg_dict(), "value") == []
+    assert config_differences(old, _cfg_dict("value.plan_bank=4"), "value") == [("value.plan_bank", 0, 4)]
+    # a field since removed is not compared
+    gone = _cfg_dict()
+    gone["value"]["retired_field"] = 3
+    assert config_differences(gone, _cfg_dict(), "value") == []
+
+
+def test_an_empty_mapping_against_entries_is_a_difference():
+    """world_model.crop {} (no crop) in the old run against a box in the new config, and back."""
+    box = "world_model.crop.agentview=[0.1,0.2,0.6,0.6]"
+    assert config_differences(_cfg_dict(), _cfg_dict(box), "pretrain") == [
+        ("world_model.crop.agentview", {}, [0.1, 0.2, 0.6, 0.6])]
+    assert [k for k, _, _ in config_differences(_cfg_dict(box), _cfg_dict(), "pretrain")] == ["world_model.crop.agentview"]

@@ -150,3 +150,28 @@ def test_every_shared_run_directory_means_one_run_across_all_manifests():
     assert len(seen) > 20
     # a row that steers a shared policy reports against that policy's own BC row
     assert steered_policies <= bc_policies, sorted(steered_policies - bc_policies)
+
+
+def test_the_can_value_grid_steers_the_can_table_runs_on_dev_episodes_only():
+    """can_sim_cpu_value.yaml decides the value's budget on dev episodes: each row steers the
+    policy and world model of can_sim_cpu.yaml's 30-demo row, its first row reuses that row's
+    value, the second trains its own from a plan bank, and no evaluation lands in the table's."""
+    root = MANIFESTS[0].parent
+    table = load_config(root / "can_sim_cpu.yaml")
+    row30 = next(load_config(root / "can_sim_cpu.yaml", v.set) for v in table.grid
+                 if "data.target_episodes=30" in v.set and "finetune.from_pretrained=false" not in v.set)
+    table_evals = {str(load_config(root / "can_sim_cpu.yaml", v.set).run_dir("eval")) for v in table.grid}
+    grid = load_config(root / "can_sim_cpu_value.yaml")
+    assert set(grid.train_seeds) <= set(table.train_seeds)
+    rows = [load_config(root / "can_sim_cpu_value.yaml", v.set) for v in grid.grid]
+    for cfg in rows:
+        assert cfg.eval.split == "dev" and str(cfg.run_dir("eval")) not in table_evals
+        assert all(cfg.run_dir(s) == row30.run_dir(s) for s in ("pretrain", "policy", "finetune"))
+        assert (cfg.store, cfg.data, cfg.world_model, cfg.pretrain, cfg.finetune, cfg.policy) == (
+            row30.store, row30.data, row30.world_model, row30.pretrain, row30.finetune, row30.policy)
+        assert {k: v for k, v in vars(cfg.eval).items() if k != "split"} == {
+            k: v for k, v in vars(row30.eval).items() if k != "split"}
+    assert rows[0].run_dir("value") == row30.run_dir("value") and rows[0].value == row30.value
+    assert rows[1].run_dir("value") != row30.run_dir("value")
+    assert (rows[1].value.plan_bank, rows[1].value.steps, rows[1].value.batch_size) == (8, 20000, 64)
+    assert (rows[1].value.units, rows[1].value.horizon, rows[1].value.mode) == (row30.value.units, row30.value.horizon, "lps")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 
 pytestmark = pytest.mark.sim
 
@@ -84,6 +85,44 @@ def test_value_stage_trains_on_several_plans_per_window(tmp_path, quickstart):
     rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     last = [r for r in rows if "value/penalty" in r][-1]
     assert last["value/penalty"] <= 0 and -1 <= last["value/cos_sim"] <= 1
+
+
+def test_value_stage_from_a_plan_bank_trains_and_resumes(tmp_path, quickstart):
+    """``value.plan_bank=3``: the windows are imagined once with 3 plans each, the steps draw
+    2 of them per window; a run resumed from its middle checkpoint ends with the weights of the
+    uninterrupted run (the bank and the draws depend on the seed and the step alone)."""
+    import shutil
+
+    from safetensors.torch import load_file
+
+    from lpstrain.config import load_config
+    from lpstrain.stages import run_stage
+
+    root, _, _ = quickstart
+    qs = root / "qs" / "runs" / "qs"
+    args = [f"store={root / 'qs' / 'store.zarr'}", f"runs_dir={tmp_path}", f"stage_dirs.policy={qs / 'policy'}",
+            f"stage_dirs.finetune={qs / 'finetune'}", "value.plan_bank=3", "value.plans=2"]
+    out = run_stage("value", load_config(root / "tiny.yaml", [*args, "name=bank"]))[0]
+    assert (out / "done").is_file() and json.loads((out / "config.json").read_text())["value"]["plan_bank"] == 3
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in rows] == [1, 2, 3, 4]
+    assert all(r["value/penalty"] <= 0 and -1 <= r["value/cos_sim"] <= 1 for r in rows)
+    # the same run stopped after its step-2 checkpoint, then resumed
+    part = tmp_path / "part" / "value"
+    shutil.copytree(out, part, symlinks=True)
+    (part / "done").unlink()
+    shutil.rmtree(part / "checkpoints" / "00000004")
+    (part / "checkpoints" / "last").unlink()
+    (part / "checkpoints" / "last").symlink_to("00000002")
+    (part / "metrics.jsonl").write_text("".join(line + "\n" for line in (out / "metrics.jsonl").read_text().splitlines()[:2]))
+    kept = (part / "checkpoints" / "00000002" / "model.safetensors").stat().st_mtime_ns
+    assert run_stage("value", load_config(root / "tiny.yaml", [*args, "name=part"]))[0] == part
+    assert (part / "checkpoints" / "00000002" / "model.safetensors").stat().st_mtime_ns == kept  # resumed, not redone
+    assert (part / "checkpoints" / "last").resolve().name == "00000004" and (part / "done").is_file()
+    whole, resumed = (load_file(str(d / "checkpoints" / "last" / "model.safetensors")) for d in (out, part))
+    assert set(whole) == set(resumed)
+    for k in whole:
+        torch.testing.assert_close(resumed[k], whole[k], rtol=0, atol=0)
 
 
 def test_experiment_grid_reuses_stages_and_writes_one_table(tmp_path, quickstart):

@@ -510,7 +510,7 @@ def test_finished_runs_table_while_a_grid_runs_on(tiny_experiment, tmp_path):
         after = sorted(p for p in (tmp_path / "runs").rglob("*") if "experiment_partial" not in p.parts)
         assert after == before  # nothing trained or evaluated
         (tmp_path / "runs" / "lift_protocol_tiny_2" / "eval" / "seed0" / "results.json").unlink()
-        with pytest.raises(LpsError, match="no .* has finished its test evaluation"):
+        with pytest.raises(LpsError, match="no .* has finished its evaluation on test episodes yet"):
             report_finished(manifest)
     finally:
         os.chdir(cwd)

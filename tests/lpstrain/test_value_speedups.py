@@ -112,3 +112,81 @@ def test_several_plans_per_window_are_each_imagined_from_their_window():
     rv = RobustValue(feat.shape[-1], 16, 2, "lps")
     loss, metrics = rv.loss(feat, feat_p, rewards)
     assert torch.isfinite(loss) and float(metrics["penalty"]) < 0
+
+
+class _Windows(torch.utils.data.Dataset):
+    """A fixed list of windows, as the value stage's WindowDataset yields them."""
+
+    def __init__(self, batch: dict[str, torch.Tensor]):
+        self.batch = batch
+
+    def __len__(self) -> int:
+        return next(iter(self.batch.values())).shape[0]
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        return {k: v[i] for k, v in self.batch.items()}
+
+
+def test_a_plan_bank_holds_the_features_a_step_would_imagine(monkeypatch):
+    """``value.plan_bank``: every window imagined once, block by block; each block's rows are
+    what imagine_branches gives for those windows with that block's plan noise."""
+    from lpstrain.training import Stream, step_seed
+    from lpstrain.value.train import PlanBank
+
+    wm, policy, norm = _models()
+    batch = _windows(5, policy.encoder.image_size, seed=2)
+    monkeypatch.setattr(PlanBank, "BLOCK", 2)  # blocks of 2, 2 and 1 windows
+    K = 3
+    bank = PlanBank.build(wm, policy, norm, _Windows(batch), H, K, seed=7, show=False)
+    F_ = wm.feature_dim
+    assert bank.expert.shape == (5, H + 1, F_) and bank.policy.shape == (5, K, H + 1, F_) and bank.rewards.shape == (5, H)
+    assert bank.expert.dtype == bank.policy.dtype == torch.float16
+    assert bank.nbytes == 2 * (5 * (H + 1) * F_ * (K + 1)) + 4 * 5 * H
+    for b, rows in enumerate((slice(0, 2), slice(2, 4), slice(4, 5))):
+        block = {k: v[rows] for k, v in batch.items()}
+        gen = torch.Generator().manual_seed(step_seed(7, b, Stream.VALUE_BANK))
+        feat, feat_p, rew = imagine_branches(wm, policy, norm, block, H, generator=gen, plans=K)
+        torch.testing.assert_close(bank.expert[rows].float(), feat, rtol=2e-3, atol=2e-3)  # float16 storage
+        torch.testing.assert_close(bank.policy[rows].float().flatten(0, 1), feat_p, rtol=2e-3, atol=2e-3)
+        torch.testing.assert_close(bank.rewards[rows], rew)
+    # the plans of a window differ; the bank is a function of its seed
+    assert not torch.allclose(bank.policy[0, 0, 1:], bank.policy[0, 1, 1:])
+    again = PlanBank.build(wm, policy, norm, _Windows(batch), H, K, seed=7, show=False)
+    assert torch.equal(again.policy, bank.policy) and torch.equal(again.expert, bank.expert)
+
+
+def test_a_plan_bank_draw_depends_on_the_step_alone_and_splits_over_ranks():
+    from lpstrain.distributed import Shard
+    from lpstrain.value.train import PlanBank
+
+    N, K, F_ = 6, 4, 5
+    g = torch.Generator().manual_seed(0)
+    expert = torch.randn(N, H + 1, F_, generator=g).half()
+    # each plan's features carry its (window, plan) number, to check which rows were drawn
+    policy = (torch.arange(N * K, dtype=torch.float16).view(N, K, 1, 1) * torch.ones(1, 1, H + 1, F_)).half()
+    bank = PlanBank(expert, policy, torch.arange(N, dtype=torch.float32)[:, None].repeat(1, H))
+    feat, feat_p, rew = bank.draw(seed=3, step=11, batch_size=8, plans=2)
+    assert feat.shape == (8, H + 1, F_) and feat_p.shape == (16, H + 1, F_) and rew.shape == (8, H)
+    assert feat.dtype == feat_p.dtype == torch.float32
+    rows = rew[:, 0].long()  # the windows drawn
+    torch.testing.assert_close(feat, expert[rows].float())
+    ids = feat_p[:, 0, 0].long().view(8, 2)  # each window's plans are its own
+    assert torch.equal(ids // K, rows[:, None].expand(8, 2))
+    # step k's draw depends on (seed, k) alone; other steps draw other rows
+    torch.testing.assert_close(bank.draw(seed=3, step=11, batch_size=8, plans=2)[1], feat_p)
+    assert not torch.equal(bank.draw(seed=3, step=12, batch_size=8, plans=2)[1], feat_p)
+    # two ranks hold the two halves of the global batch
+    halves = [bank.draw(seed=3, step=11, batch_size=8, plans=2, shard=Shard(r, 2)) for r in (0, 1)]
+    for i in range(3):
+        torch.testing.assert_close(torch.cat([h[i] for h in halves]), (feat, feat_p, rew)[i])
+
+
+def test_plans_beyond_the_bank_are_refused():
+    from lpstrain.ranges import FieldError
+    from lpstrain.value.config import ValueConfig
+
+    assert ValueConfig(plan_bank=4, plans=4).plans == 4
+    with pytest.raises(FieldError, match="plans: draws 5 plans per window from a bank of 4"):
+        ValueConfig(plan_bank=4, plans=5)
+    with pytest.raises(FieldError, match="plan_bank: must be >= 0"):
+        ValueConfig(plan_bank=-1)
