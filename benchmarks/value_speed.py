@@ -10,12 +10,13 @@ same synthetic windows:
 * **bank** (``value.plan_bank=K``): :meth:`PlanBank.build` imagines every window once with K
   plans, then each step draws its rows from the bank.
 
-The two are timed in the same process, one after the other, at ``--threads``. Reported:
-windows per second of each way's steps, the bank's build time, and the time each would take
-for the paper's value budget (20000 steps of 64 windows) on ``--windows`` windows (the bank
-built once), with their ratio.
+The two are timed in the same process, one after the other, at ``--threads`` and the paper's
+batch of 64 windows (``--batch``). Reported: windows per second of each way's steps, the bank's
+build rate, and the time each would take for the paper's value budget (20000 steps of 64
+windows) on a dataset of ``--dataset-windows`` windows (default 6393, Can's 30 demos; the
+bank's build scaled from its measured rate), with their ratio.
 
-    python benchmarks/value_speed.py --windows 256 --plans 8 --steps 20 --threads 1
+    python benchmarks/value_speed.py --windows 512 --plans 8 --steps 10 --threads 1
 """
 
 from __future__ import annotations
@@ -93,14 +94,15 @@ def main() -> None:
     ap.add_argument("--windows", type=int, default=256, help="synthetic windows (the bank's rows)")
     ap.add_argument("--plans", type=int, default=8, help="plans per window in the bank (value.plan_bank)")
     ap.add_argument("--steps", type=int, default=20, help="timed fresh-plan steps (the bank's: 50x as many)")
-    ap.add_argument("--batch", type=int, default=None, help="windows per step (default: the manifest's value.batch_size)")
+    ap.add_argument("--batch", type=int, default=PAPER_BATCH, help="windows per step")
+    ap.add_argument("--dataset-windows", type=int, default=6393, help="windows of the dataset the budget is for")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "value_speed.json"))
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg, wm, policy, norm = models(Path(args.manifest))
     vc = cfg.value
-    B = args.batch or vc.batch_size
+    B = args.batch
     data = Windows(args.windows, vc.horizon, sorted({cfg.data.camera, *cfg.data.policy_cameras}), policy.encoder.image_size)
     rng = np.random.default_rng(0)
 
@@ -133,7 +135,7 @@ def main() -> None:
 
     paper_windows = PAPER_STEPS * PAPER_BATCH
     fresh_paper = fresh_s / B * paper_windows
-    bank_paper = build_s + bank_s / B * paper_windows
+    bank_paper = build_s / args.windows * args.dataset_windows + bank_s / B * paper_windows
     res = {
         "manifest": str(Path(args.manifest).relative_to(ROOT) if Path(args.manifest).is_relative_to(ROOT) else args.manifest),
         "machine": platform.machine(), "threads": args.threads, "windows": args.windows, "bank_plans": args.plans,
@@ -143,7 +145,7 @@ def main() -> None:
                  "step_s": round(bank_s, 5), "windows_per_s": round(B / bank_s, 1), "steps_timed": bank_steps,
                  "mib": round(bank.nbytes / 2**20, 1)},
         "step_ratio_bank_over_fresh": round(bank_s / fresh_s, 4),
-        "paper_budget": {"steps": PAPER_STEPS, "batch": PAPER_BATCH, "fresh_h": round(fresh_paper / 3600, 2),
+        "paper_budget": {"steps": PAPER_STEPS, "batch": PAPER_BATCH, "dataset_windows": args.dataset_windows, "fresh_h": round(fresh_paper / 3600, 2),
                          "bank_h": round(bank_paper / 3600, 3), "ratio_bank_over_fresh": round(bank_paper / fresh_paper, 4)},
     }
     print(json.dumps(res, indent=2))

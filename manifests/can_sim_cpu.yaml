@@ -9,6 +9,12 @@
 # as Lift's (benchmarks/results/expert_success.json), and a failed rollout runs the whole
 # horizon.
 #
+# The value trains at the paper's budget, 20000 steps of 64 windows, from a bank of 8 policy
+# plans per window (value.plan_bank; ~13 min on one core). Chosen on dev episodes
+# (can_sim_cpu_value.yaml, benchmarks/results/can_sim_cpu_value/): the value this grid first
+# trained (500 steps of 16 windows, a fresh plan each) steered 30-demo LPS-sim* to 16% of 50 dev
+# episodes against BC's 42%; this one to 40% (+24 [+8, +40] points, McNemar p = 0.012).
+#
 # Pretraining on the three other robots as the paper does (IIWA, UR5e, Kinova3). UR5e and
 # Kinova3 collect with the Robotiq 140 gripper (IIWA's) instead of their own Robotiq 85,
 # which stops with the fingertips ~5.6 cm apart in robosuite 1.5.2 and cannot close on the
@@ -69,10 +75,11 @@ value:
   horizon: 16
   units: 64
   layers: 2
-  steps: 500
-  batch_size: 16
-  log_every: 50
-  ckpt_every: 250
+  plan_bank: 8
+  steps: 20000
+  batch_size: 64
+  log_every: 200
+  ckpt_every: 5000
 eval:
   split: test
   episodes: 25

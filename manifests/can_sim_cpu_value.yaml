@@ -1,22 +1,24 @@
 # How long the value function trains, decided on dev episodes. On the first row of
-# can_sim_cpu.yaml (30 demos, training seed 0) LPS-sim* fell to 10% of the test episodes
+# can_sim_cpu.yaml (30 demos, training seed 0) LPS-sim* first fell to 10% of the test episodes
 # against BC's 48%, its value choosing the plans with the gripper open
-# (benchmarks/results/can_sim_cpu_partial/). That value trains 500 steps of 16 windows, each
+# (benchmarks/results/can_sim_cpu_partial/). That value trained 500 steps of 16 windows, each
 # with one fresh policy plan: its loss had not come down (0.3 to 7.5 from step to step) and its
 # mean value was still rising at the last step; the paper trains 20000 steps of 64. This grid
 # steers the same policy with the same world model and two values, on 50 dev episodes at Can's
 # horizon, beside BC:
-# - the grid's value (500 x 16);
-# - a value trained 20000 x 64 on a plan bank (value.plan_bank: every window imagined once
-#   with 8 plans of the policy, the steps draw from it; value/train.py's PlanBank).
+# - a value trained 20000 x 64 from a plan bank (value.plan_bank: every window imagined once
+#   with 8 plans of the policy, the steps draw from it; value/train.py's PlanBank), which
+#   can_sim_cpu.yaml now trains (its first row, the grid's own runs);
+# - the value it trained first (500 x 16, fresh plans: the second row).
 #
 #   lps experiment manifests/can_sim_cpu_value.yaml
 #
 # Reuses the 30-demo runs of `lps experiment manifests/can_sim_cpu.yaml` (the policy, the
-# pretraining, the finetuned world model and the value of training seed 0; its evaluations go
-# to runs/can_sim_cpu_value/eval/ (dev), never to the grid's test evaluations). Cost on one
-# core: the bank ~8 min (6393 windows x 8 plans), its 20000 steps ~10 min; dev evaluations
-# ~25 min (BC) and ~50 min per LPS row (its failed episodes run the whole 400 steps).
+# pretraining, the finetuned world model and the value of training seed 0); its evaluations go
+# to runs/can_sim_cpu_value/eval/ and runs/can_sim_cpu_30_value500/eval/ (dev), never to the
+# grid's test evaluations. Cost on one core: the bank ~8 min (6393 windows x 8 plans), its
+# 20000 steps ~5 min, the 500-step value ~4 min; dev evaluations ~10 min (BC) and 15-25 min per
+# LPS row (its failed episodes run the whole 400 steps).
 name: can_sim_cpu_value
 store: data/can_sim.zarr
 preset: small
@@ -72,10 +74,11 @@ value:
   horizon: 16
   units: 64
   layers: 2
-  steps: 500
-  batch_size: 16
-  log_every: 50
-  ckpt_every: 250
+  plan_bank: 8
+  steps: 20000
+  batch_size: 64
+  log_every: 200
+  ckpt_every: 5000
 eval:
   split: dev
   episodes: 25
@@ -99,10 +102,10 @@ grid:
     set: ["name=can_sim_cpu_30", "data.target_episodes=30", "stage_dirs.pretrain=runs/can_sim_cpu/pretrain",
           "stage_dirs.eval=runs/can_sim_cpu_value/eval"]
     methods: [bc, lps]
-    names: {lps: "LPS-sim*, value 500 x 16"}
-  - label: "30 demos"
-    set: ["name=can_sim_cpu_30_valuebank", "data.target_episodes=30", "stage_dirs.pretrain=runs/can_sim_cpu/pretrain",
-          "stage_dirs.policy=runs/can_sim_cpu_30/policy", "stage_dirs.finetune=runs/can_sim_cpu_30/finetune",
-          "value.plan_bank=8", "value.steps=20000", "value.batch_size=64", "value.ckpt_every=5000", "value.log_every=200"]
-    methods: [lps]
     names: {lps: "LPS-sim*, value 20000 x 64 (bank of 8 plans)"}
+  - label: "30 demos"
+    set: ["name=can_sim_cpu_30_value500", "data.target_episodes=30", "stage_dirs.pretrain=runs/can_sim_cpu/pretrain",
+          "stage_dirs.policy=runs/can_sim_cpu_30/policy", "stage_dirs.finetune=runs/can_sim_cpu_30/finetune",
+          "value.plan_bank=0", "value.steps=500", "value.batch_size=16", "value.ckpt_every=250", "value.log_every=50"]
+    methods: [lps]
+    names: {lps: "LPS-sim*, value 500 x 16 (fresh plans)"}

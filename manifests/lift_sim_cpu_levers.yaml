@@ -112,6 +112,15 @@ grid:
           "stage_dirs.finetune=runs/lift_sim_cpu_30/finetune"]
     methods: [lps]
     names: {lps: "LPS-sim*, penalty x10"}
+  # the value at the paper's budget (20000 steps of 64 windows, 160x the row above's 500 x 16),
+  # trained from a plan bank of 8 policy plans per window (value.plan_bank; ~15 min on one core)
+  - label: "30 demos"
+    set: ["name=lift_sim_cpu_30_valuebank", "data.target_episodes=30", "value.plan_bank=8", "value.steps=20000",
+          "value.batch_size=64", "value.ckpt_every=5000", "value.log_every=200",
+          "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain", "stage_dirs.policy=runs/lift_sim_cpu_30/policy",
+          "stage_dirs.finetune=runs/lift_sim_cpu_30/finetune"]
+    methods: [lps]
+    names: {lps: "LPS-sim*, value 20000 x 64 (bank of 8 plans)"}
   - label: "10 demos"
     set: ["name=lift_sim_cpu_10", "data.target_episodes=10", "stage_dirs.pretrain=runs/lift_sim_cpu/pretrain"]
     methods: [bc, lps]

@@ -71,7 +71,8 @@ def test_the_levers_grid_reuses_the_table_runs_and_never_its_test_evaluations():
             row30.store, row30.data.camera, row30.data.policy_cameras, row30.world_model, row30.pretrain, row30.finetune,
             row30.policy)
         assert (cfg.value.units, cfg.value.horizon) == (row30.value.units, row30.value.horizon)
-        assert cfg.value.steps == row30.value.steps or "value.steps=4000" in v.set  # the longer value is a lever
+        # the longer values are levers: 4000 steps, and the paper's 20000 x 64 from a plan bank
+        assert cfg.value.steps == row30.value.steps or "value.steps=4000" in v.set or cfg.value.plan_bank == 8
         if cfg.data.target_episodes == 30:
             assert cfg.run_dir("policy") == row30.run_dir("policy") and cfg.run_dir("finetune") == row30.run_dir("finetune")
     # the 5-demo levers steer the 5-demo row's policy and world model; a row that changes only
@@ -153,9 +154,10 @@ def test_every_shared_run_directory_means_one_run_across_all_manifests():
 
 
 def test_the_can_value_grid_steers_the_can_table_runs_on_dev_episodes_only():
-    """can_sim_cpu_value.yaml decides the value's budget on dev episodes: each row steers the
+    """can_sim_cpu_value.yaml decided the value's budget on dev episodes: each row steers the
     policy and world model of can_sim_cpu.yaml's 30-demo row, its first row reuses that row's
-    value, the second trains its own from a plan bank, and no evaluation lands in the table's."""
+    value (the paper's budget from a plan bank), the second has the 500-step value the grid
+    first trained, and no evaluation lands in the table's."""
     root = MANIFESTS[0].parent
     table = load_config(root / "can_sim_cpu.yaml")
     row30 = next(load_config(root / "can_sim_cpu.yaml", v.set) for v in table.grid
@@ -172,6 +174,7 @@ def test_the_can_value_grid_steers_the_can_table_runs_on_dev_episodes_only():
         assert {k: v for k, v in vars(cfg.eval).items() if k != "split"} == {
             k: v for k, v in vars(row30.eval).items() if k != "split"}
     assert rows[0].run_dir("value") == row30.run_dir("value") and rows[0].value == row30.value
+    assert (row30.value.plan_bank, row30.value.steps, row30.value.batch_size) == (8, 20000, 64)
     assert rows[1].run_dir("value") != row30.run_dir("value")
-    assert (rows[1].value.plan_bank, rows[1].value.steps, rows[1].value.batch_size) == (8, 20000, 64)
+    assert (rows[1].value.plan_bank, rows[1].value.steps, rows[1].value.batch_size) == (0, 500, 16)
     assert (rows[1].value.units, rows[1].value.horizon, rows[1].value.mode) == (row30.value.units, row30.value.horizon, "lps")
