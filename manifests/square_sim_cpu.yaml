@@ -64,15 +64,16 @@ policy:
   ckpt_every: 1000
   select: best_dev
   select_episodes: 20
-value:
+value:  # the paper's budget from a plan bank, as can_sim_cpu.yaml (chosen on Can's dev episodes)
   mode: lps
   horizon: 16
   units: 64
   layers: 2
-  steps: 500
-  batch_size: 16
-  log_every: 50
-  ckpt_every: 250
+  plan_bank: 8
+  steps: 20000
+  batch_size: 64
+  log_every: 200
+  ckpt_every: 5000
 eval:
   split: test
   episodes: 25
