@@ -8,7 +8,8 @@ that have results beside the paper's average.
 Each results file is what ``lps experiment`` writes (``experiment.json``: ``rows`` of
 ``{"variant": "30 demos", "label": "30 demos: LPS-sim*", "mean", "std", ...}``). A task without
 a file is shown as ``-`` and left out of the average, which then says how many tasks it covers.
-Under the table: each task's file, its evaluation split and how many of its runs had not finished.
+Under the table: each task's file, its evaluation split, how many of its runs had not finished
+and how its values were trained (one setting across the tasks makes the average one method).
 """
 
 from __future__ import annotations
@@ -56,7 +57,18 @@ def read_results(path: str | Path) -> tuple[dict[tuple[str, str], float], dict[s
             raise LpsError(f"{path}: a row lacks 'variant', 'label' or 'mean': {r}") from None
         method = label.split(": ", 1)[1] if label.startswith(f"{variant}: ") else label
         out[(METHOD_NAMES.get(method, method), variant)] = 100.0 * mean
-    return out, {"file": str(path), "split": doc.get("split"), "not_finished": len(doc.get("not_finished") or [])}
+    values = sorted({value_budget(r["value"].get("settings")) for r in rows if isinstance(r.get("value"), dict)})
+    return out, {"file": str(path), "split": doc.get("split"), "not_finished": len(doc.get("not_finished") or []),
+                 "values": values}
+
+
+def value_budget(settings: dict[str, Any] | None) -> str:
+    """How a row's value was trained, in words (``"20000 x 64 steps from a plan bank of 8"``);
+    results written before rows recorded it say so."""
+    if not settings:
+        return "settings not recorded in the file"
+    bank = f" from a plan bank of {settings['plan_bank']}" if settings.get("plan_bank") else ", fresh plans"
+    return f"{settings['steps']} steps x {settings['batch_size']} windows{bank}"
 
 
 def gather(results: dict[str, str | Path | None]) -> dict[str, Any]:
@@ -98,7 +110,8 @@ def markdown(table: dict[str, Any]) -> str:
             continue
         split = f"{src['split']} episodes" if src["split"] else "no split recorded (before the evaluation protocol)"
         left = f"; partial: {src['not_finished']} (variant, training seed) runs not finished" if src["not_finished"] else ""
-        lines.append(f"- {t}: `{src['file']}` ({split}{left})")
+        values = f"; value: {' / '.join(src['values'])}" if src.get("values") else ""
+        lines.append(f"- {t}: `{src['file']}` ({split}{left}{values})")
     return "\n".join(lines) + "\n"
 
 

@@ -268,9 +268,12 @@ def experiment_rows(evals: list[tuple[Any, dict[str, Any]]], common_seeds: bool 
                "policy": policy}
         if method != "bc":
             finals = [d for d in value.values() if d]
+            vc = group[0][0].cfg.value
             row["value"] = {"per_train_seed": value,
                             "mean": {k: float(np.mean([d[k] for d in finals if k in d]))
-                                     for k in VALUE_DIAGNOSTICS if any(k in d for d in finals)}}
+                                     for k in VALUE_DIAGNOSTICS if any(k in d for d in finals)},
+                            "settings": {"steps": vc.steps, "batch_size": vc.batch_size, "plan_bank": vc.plan_bank,
+                                         "units": vc.units, "layers": vc.layers}}
         rows.append(row)
         episodes[len(rows) - 1] = eps
     for i, row in enumerate(rows):

@@ -72,7 +72,23 @@ def test_the_default_lift_cells_are_the_protocols_table_and_say_so():
         assert t["cells"][method][r["variant"]]["Lift"] == pytest.approx(100 * r["mean"])
     assert {"BC", "LPS-sim*", "LPS*"} <= set(t["methods"])
     assert {"30 demos", "50 demos"} <= set(t["cells"]["BC"])
-    assert "(test episodes)" in markdown(t) and "partial" not in markdown(t)
+    assert "(test episodes; value: settings not recorded in the file)" in markdown(t) and "partial" not in markdown(t)
+
+
+def test_the_table_says_how_each_tasks_values_were_trained(tmp_path):
+    """Rows of LPS methods record their value's budget; the line under the table names it, so a
+    table whose tasks trained their values differently says so."""
+    lift = _results(tmp_path / "lift.json", 0.9, 0.8, 0.85)
+    can = _results(tmp_path / "can.json", 0.4, 0.4, 0.5)
+    doc = json.loads(can.read_text())
+    doc["rows"][1]["value"] = {"settings": {"steps": 20000, "batch_size": 64, "plan_bank": 8, "units": 64, "layers": 2}}
+    can.write_text(json.dumps(doc))
+    doc = json.loads(lift.read_text())
+    doc["rows"][1]["value"] = {"settings": {"steps": 500, "batch_size": 16, "plan_bank": 0, "units": 64, "layers": 2}}
+    lift.write_text(json.dumps(doc))
+    md = markdown(gather({"Lift": lift, "Can": can}))
+    assert f"- Can: `{can}` (no split recorded (before the evaluation protocol); value: 20000 steps x 64 windows from a plan bank of 8)" in md
+    assert f"- Lift: `{lift}` (no split recorded (before the evaluation protocol); value: 500 steps x 16 windows, fresh plans)" in md
 
 
 def test_bad_results_file_is_a_one_line_error(tmp_path, capsys):

@@ -331,6 +331,9 @@ def test_experiment_report_statistics(tmp_path):
     assert lps["value"]["per_train_seed"]["0"] == {"value/cos_sim": 0.9, "value/penalty": -0.02}
     assert lps["value"]["per_train_seed"]["1"] == {"value/penalty": -0.04, "value/return_expert": 1.5}
     assert lps["value"]["mean"]["value/penalty"] == pytest.approx(-0.03)
+    vc = runs[0].cfg.value  # how the row's value was trained (the four-task table names it)
+    assert lps["value"]["settings"] == {"steps": vc.steps, "batch_size": vc.batch_size, "plan_bank": vc.plan_bank,
+                                        "units": vc.units, "layers": vc.layers}
     md = (tmp_path / "exp" / "results.md").read_text()
     assert "test episodes (horizon 400)" in md and "McNemar" in md and "value/cos_sim" in md
     assert f"| {lps_s['label']} | {lps['label']} | {100 * c['diff']:+.1f} |" in md
