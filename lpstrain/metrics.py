@@ -117,6 +117,6 @@ def announce(line: str, enabled: bool = True) -> None:
         tqdm.write(line)
 
 
-def progress(stage: str, total: int, initial: int, enabled: bool = True) -> tqdm:
-    """The progress bar of a stage: optimizer steps, on the main rank only."""
-    return tqdm(total=total, initial=initial, desc=stage, unit="step", disable=not enabled, dynamic_ncols=True)
+def progress(stage: str, total: int, initial: int, enabled: bool = True, unit: str = "step") -> tqdm:
+    """The progress bar of a stage: optimizer steps (or ``unit``), on the main rank only."""
+    return tqdm(total=total, initial=initial, desc=stage, unit=unit, disable=not enabled, dynamic_ncols=True)

@@ -110,3 +110,20 @@ grid:
           "stage_dirs.policy=runs/lift_sim_cpu_camera128_30/policy"]
     methods: [lps]
     names: {lps: "LPS-sim*, agentview 64 px"}
+  # the two 64 px rows above steered by a value at the paper's budget (20000 steps x 64 windows,
+  # from a plan bank of 8 plans per window) instead of 500 x 16: each reuses its row's world model
+  - label: "30 demos"
+    set: ["name=lift_sim_cpu_camera128_30_64px_valuebank", "data.target_episodes=30",
+          "stage_dirs.policy=runs/lift_sim_cpu_camera128_30/policy",
+          "stage_dirs.finetune=runs/lift_sim_cpu_camera128_30_64px/finetune",
+          "value.plan_bank=8", "value.steps=20000", "value.batch_size=64", "value.ckpt_every=5000", "value.log_every=200"]
+    methods: [lps]
+    names: {lps: "LPS*, agentview 64 px, value 20000 x 64"}
+  - label: "30 demos"
+    set: ["name=lift_sim_cpu_camera128_sim_64px_valuebank", "data.target_episodes=30", "finetune.from_pretrained=true",
+          "stage_dirs.pretrain=runs/lift_sim_cpu_camera128_sim_64px/pretrain",
+          "stage_dirs.policy=runs/lift_sim_cpu_camera128_30/policy",
+          "stage_dirs.finetune=runs/lift_sim_cpu_camera128_sim_64px/finetune",
+          "value.plan_bank=8", "value.steps=20000", "value.batch_size=64", "value.ckpt_every=5000", "value.log_every=200"]
+    methods: [lps]
+    names: {lps: "LPS-sim*, agentview 64 px, value 20000 x 64"}

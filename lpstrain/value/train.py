@@ -96,8 +96,7 @@ class PlanBank:
                                              collate_fn=collate)
         expert = policy_feat = rewards = None
         gen = torch.Generator(device="cpu")
-        bar = progress("value bank", n, 0, show)
-        bar.unit = "window"
+        bar = progress("value bank", n, 0, show, unit="window")
         row = 0
         for b, batch in enumerate(blocks):
             gen.manual_seed(step_seed(seed, b, Stream.VALUE_BANK))

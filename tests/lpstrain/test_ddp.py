@@ -150,3 +150,26 @@ def test_commands_that_cannot_run_distributed_refuse_in_one_line(argv):
     assert len(lines) == 1 and f"`lps {argv[0]}` cannot run under torchrun" in lines[0], res.output
     quiet = CliRunner().invoke(app, argv, env={"WORLD_SIZE": "2", "RANK": "1"})
     assert quiet.exit_code == 1 and quiet.output == ""  # rank 0 alone says why
+
+
+def test_two_ranks_train_a_value_from_a_plan_bank_as_one_process(two_ranks, tmp_path):
+    """``value.plan_bank``: each rank builds the same bank and takes its block of every step's
+    draw, so two ranks end with the weights of one process on the same global batches."""
+    tmp, manifest, res, _ = two_ranks
+    assert res.returncode == 0, res.stderr[-3000:]
+    ddp = tmp / "runs" / "ddp"
+    bank = [*ARGS, "value.plan_bank=2", f"stage_dirs.policy={ddp / 'policy'}", f"stage_dirs.finetune={ddp / 'finetune'}"]
+    two = torchrun(tmp_path, "stage=value", f"manifest={manifest}", *bank, f"runs_dir={tmp_path / 'runs'}", "name=two")
+    assert two.returncode == 0, two.stderr[-3000:]
+    assert "of a bank of 2" in two.stderr + two.stdout
+    torch.set_num_threads(1)
+    one = run_value(load_config(manifest, [*bank, f"runs_dir={tmp_path / 'runs'}", "name=one"]))
+    w1 = load_file(str(one / "checkpoints" / "last" / "model.safetensors"))
+    w2 = load_file(str(tmp_path / "runs" / "two" / "value" / "checkpoints" / "last" / "model.safetensors"))
+    assert set(w1) == set(w2) and w1
+    for k in w1:
+        torch.testing.assert_close(w2[k], w1[k], rtol=1e-4, atol=1e-5, msg=k)
+    r1, r2 = rows(one), rows(tmp_path / "runs" / "two" / "value")
+    assert [r["step"] for r in r1] == [r["step"] for r in r2]
+    for a, b in zip(r1, r2):
+        assert b["train/loss"] == pytest.approx(a["train/loss"], rel=1e-4, abs=1e-6)
