@@ -7,7 +7,9 @@
 # 50 dev episodes at the Lift horizon, beside that policy alone (BC). The last row is LPS-sim*
 # of the 64 px agentview model: pretrained on the agentview flow of the three other robots'
 # demos (IIWA, UR5e, Kinova3, rendered at 128 px like the target's), as the paper pretrains,
-# then finetuned and steering the same policy.
+# then finetuned and steering the same policy. The two rows after it steer with the 64 px
+# models of the LPS* and LPS-sim* rows and a value at the paper's budget (20000 steps x 64
+# windows, from a plan bank of 8 plans per window; benchmarks/results/can_sim_cpu_value/).
 #
 #   lps experiment manifests/lift_sim_cpu_camera128.yaml
 #
@@ -16,7 +18,8 @@
 # per step) and the 64 px one 13 min, each value ~5 min, the three dev evaluations ~12 min; for
 # the last row the other robots' 300 demos 32 min (5.6-6.9 s per demo), their agentview flow
 # 1.3 min (28,488 frames), the 64 px pretraining 19 min, its finetuning 18 min, value 3 min and
-# dev evaluation 7 min.
+# dev evaluation 7 min; each value at the paper's budget ~15 min (bank 6-8 min for 1938 windows,
+# 20000 steps 5-10 min), its dev evaluation ~5 min.
 # Everything resumes.
 name: lift_sim_cpu_camera128
 store: data/lift_sim128.zarr
