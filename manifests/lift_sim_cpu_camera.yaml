@@ -137,3 +137,12 @@ grid:
           "finetune.from_pretrained=false", "stage_dirs.policy=runs/lift_sim_cpu_30/policy"]
     methods: [lps]
     names: {lps: "LPS*, agentview camera (no pretraining)"}
+  # the same world model steered by a value at the paper's budget (20000 steps x 64 windows, from
+  # a plan bank of 8 plans per window) instead of 500 x 16 (~20 min with its dev evaluation)
+  - label: "30 demos"
+    set: ["name=lift_sim_cpu_camera_agentview_scratch_valuebank", "data.target_episodes=30", "data.camera=agentview",
+          "finetune.from_pretrained=false", "stage_dirs.policy=runs/lift_sim_cpu_30/policy",
+          "stage_dirs.finetune=runs/lift_sim_cpu_camera_agentview_scratch/finetune",
+          "value.plan_bank=8", "value.steps=20000", "value.batch_size=64", "value.ckpt_every=5000", "value.log_every=200"]
+    methods: [lps]
+    names: {lps: "LPS*, agentview camera (no pretraining), value 20000 x 64"}
