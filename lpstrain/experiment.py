@@ -302,20 +302,20 @@ def report_finished(manifest: str | Path, overrides: list[str] | None = None) ->
     those runs, one line each."""
     overrides = list(overrides or [])
     base = load_config(manifest, overrides)
-    evals, missing = [], []
+    evals, missing, splits = [], [], set()
     for r in grid_runs(manifest, overrides):
         f = r.cfg.run_dir("eval") / "results.json"
         res = json.loads(f.read_text()) if f.is_file() else None
         split = r.cfg.eval.split or REPORTED_SPLIT
+        splits.add(split)
         if res is not None and res.get("split") == split and set(r.cfg.eval.methods) <= set(res.get("methods", {})):
             evals.append((r, res))
         else:
             missing.append(f"{r.variant.label} ({r.cfg.name}), training seed {r.train_seed}: "
                            f"{', '.join(r.cfg.eval.methods)} not evaluated on {split} episodes yet")
     if not evals:
-        splits = sorted({r.cfg.eval.split or REPORTED_SPLIT for r in grid_runs(manifest, overrides)})
         raise LpsError(f"{manifest}: no (variant, training seed) of the grid has finished its evaluation on "
-                       f"{' / '.join(splits)} episodes yet")
+                       f"{' / '.join(sorted(splits))} episodes yet")
     out = Path(base.runs_dir) / base.name / "experiment_partial"
     write_experiment(evals, out, manifest=str(manifest), name=base.name, task=base.data.target or "task",
                      not_finished=missing)

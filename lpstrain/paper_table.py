@@ -63,7 +63,7 @@ def read_results(path: str | Path) -> tuple[dict[tuple[str, str], float], dict[s
 
 
 def value_budget(settings: dict[str, Any] | None) -> str:
-    """How a row's value was trained, in words (``"20000 x 64 steps from a plan bank of 8"``);
+    """How a row's value was trained, in words (``"20000 steps x 64 windows from a plan bank of 8"``);
     results written before rows recorded it say so."""
     if not settings:
         return "settings not recorded in the file"
