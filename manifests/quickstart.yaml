@@ -66,14 +66,18 @@ policy:
   log_every: 25
   ckpt_every: 200
 value:
+  # the four-task grids' value budget (20000 steps of 64 windows, each window imagined once with
+  # 8 policy plans: value.plan_bank), about 2 minutes on 2 cores; manifests/quickstart_value.yaml
+  # compares it with shorter values on the same dev episodes
   mode: lps
   horizon: 16
   units: 64
   layers: 2
-  steps: 300
-  batch_size: 16
-  log_every: 25
-  ckpt_every: 100
+  plan_bank: 8
+  steps: 20000
+  batch_size: 64
+  log_every: 200
+  ckpt_every: 5000
 eval:
   # 3 evaluation seeds x 10 dev episodes = 30 paired episodes per method: enough for the paired
   # interval against BC to say whether a gap of the size seen is more than chance, not for a
