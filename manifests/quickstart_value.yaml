@@ -3,7 +3,7 @@
 # evaluates (3 evaluation seeds x 10, horizon 150):
 # - the value quickstart.yaml trains (20000 steps of 64 windows from a plan bank of 8 policy
 #   plans per window, the four-task grids' setting): the first row, the quickstart's own runs;
-# - the same bank, 4000 steps;
+# - the same bank, 10000 and 4000 steps;
 # - the value the quickstart trained before (300 steps of 16 windows, one fresh plan each).
 #
 #   lps quickstart && lps experiment manifests/quickstart_value.yaml
@@ -82,6 +82,7 @@ value:
   log_every: 200
   ckpt_every: 5000
 eval:
+  split: dev  # lps experiment evaluates on test episodes unless told; this grid decides
   methods: [bc, lps]
   episodes: 10
   seeds: [0, 1, 2]
@@ -102,6 +103,12 @@ grid:
     set: ["name=quickstart"]
     methods: [bc, lps]
     names: {lps: "LPS, value 20000 x 64 (bank of 8 plans)"}
+  - label: "quickstart"
+    set: ["name=quickstart_value10000", "stage_dirs.pretrain=runs/quickstart/runs/quickstart/pretrain",
+          "stage_dirs.policy=runs/quickstart/runs/quickstart/policy",
+          "stage_dirs.finetune=runs/quickstart/runs/quickstart/finetune", "value.steps=10000"]
+    methods: [lps]
+    names: {lps: "LPS, value 10000 x 64 (bank of 8 plans)"}
   - label: "quickstart"
     set: ["name=quickstart_value4000", "stage_dirs.pretrain=runs/quickstart/runs/quickstart/pretrain",
           "stage_dirs.policy=runs/quickstart/runs/quickstart/policy",

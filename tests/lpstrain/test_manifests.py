@@ -178,3 +178,35 @@ def test_the_can_value_grid_steers_the_can_table_runs_on_dev_episodes_only():
     assert rows[1].run_dir("value") != row30.run_dir("value")
     assert (rows[1].value.plan_bank, rows[1].value.steps, rows[1].value.batch_size) == (0, 500, 16)
     assert (rows[1].value.units, rows[1].value.horizon, rows[1].value.mode) == (row30.value.units, row30.value.horizon, "lps")
+
+
+def test_the_quickstart_value_grid_steers_the_quickstarts_own_runs_on_dev_episodes():
+    """quickstart_value.yaml compares value budgets on the quickstart's dev episodes: its first
+    row is the configuration `lps quickstart` trains (store and runs where the quickstart puts
+    them), the others steer the quickstart's policy and world model with shorter values, and
+    its store_recipe collects what the quickstart collects."""
+    from lpstrain.quickstart import QuickstartData
+
+    root = MANIFESTS[0].parent
+    quick = load_config(root / "quickstart.yaml", ["store=runs/quickstart/store.zarr", "runs_dir=runs/quickstart/runs"])
+    grid = load_config(root / "quickstart_value.yaml")
+    rows = [load_config(root / "quickstart_value.yaml", v.set) for v in grid.grid]
+    assert rows[0].to_dict() | {"eval": None, "grid": None, "store_recipe": None} == (
+        quick.to_dict() | {"eval": None, "grid": None, "store_recipe": None})
+    assert (quick.value.plan_bank, quick.value.steps, quick.value.batch_size) == (8, 20000, 64)
+    for cfg in rows:
+        assert cfg.eval.split == "dev"
+        assert {k: v for k, v in vars(cfg.eval).items() if k != "split"} == {
+            k: v for k, v in vars(quick.eval).items() if k != "split"}
+        assert all(cfg.run_dir(s) == quick.run_dir(s) for s in ("pretrain", "policy", "finetune"))
+        assert (cfg.world_model, cfg.pretrain, cfg.finetune, cfg.policy, cfg.data) == (
+            quick.world_model, quick.pretrain, quick.finetune, quick.policy, quick.data)
+        assert (cfg.value.units, cfg.value.horizon, cfg.value.mode) == (quick.value.units, quick.value.horizon, "lps")
+    assert rows[0].run_dir("value") == quick.run_dir("value")
+    assert len({str(cfg.run_dir("value")) for cfg in rows}) == len(rows)
+    assert [(cfg.value.plan_bank, cfg.value.steps) for cfg in rows[1:]] == [(8, 10000), (8, 4000), (0, 300)]
+    data = QuickstartData()
+    collected = {(c.robot, c.episodes, c.image_size, tuple(c.cameras), c.seed) for c in grid.store_recipe.collect}
+    assert collected == {(r, n, data.image_size, data.cameras, quick.seed) for r, n in
+                         [*[(r, data.pretrain_episodes) for r in data.pretrain_robots], (data.target_robot, data.target_episodes)]}
+    assert [f.camera for f in grid.store_recipe.flow] == [quick.data.camera]
