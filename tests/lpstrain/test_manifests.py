@@ -210,3 +210,39 @@ def test_the_quickstart_value_grid_steers_the_quickstarts_own_runs_on_dev_episod
     assert collected == {(r, n, data.image_size, data.cameras, quick.seed) for r, n in
                          [*[(r, data.pretrain_episodes) for r in data.pretrain_robots], (data.target_robot, data.target_episodes)]}
     assert [f.camera for f in grid.store_recipe.flow] == [quick.data.camera]
+
+
+def test_the_lift_value20000_grid_differs_from_the_lift_tables_in_the_value_alone():
+    """lift_sim_cpu_value20000.yaml steers the policies and world models of lift_sim_cpu.yaml
+    (BC / LPS* / LPS-sim*) and of lift_sim_cpu_pretrain_action.yaml (eef, none) with the value
+    the Can grid trains; every other setting is theirs, and its values and evaluations are its
+    own, so neither table's runs are touched."""
+    root = MANIFESTS[0].parent
+    can = load_config(root / "can_sim_cpu.yaml")
+    sources = {}
+    for name in ("lift_sim_cpu.yaml", "lift_sim_cpu_pretrain_action.yaml"):
+        for v in load_config(root / name).grid:
+            cfg = load_config(root / name, v.set)
+            if set(v.methods) != {"bc"}:
+                key = (cfg.data.target_episodes, cfg.finetune.from_pretrained, cfg.pretrain.action_source)
+                sources[key] = load_config(root / name, [*v.set, *(
+                    [f"finetune.steps={cfg.pretrain.steps + cfg.finetune.steps}"] if v.compute_matched else [])])
+    grid = load_config(root / "lift_sim_cpu_value20000.yaml")
+    assert grid.train_seeds == load_config(root / "lift_sim_cpu.yaml").train_seeds
+    seen = set()
+    for v in grid.grid:
+        cfg = load_config(root / "lift_sim_cpu_value20000.yaml", v.set)
+        if v.compute_matched:
+            cfg = load_config(root / "lift_sim_cpu_value20000.yaml",
+                              [*v.set, f"finetune.steps={cfg.pretrain.steps + cfg.finetune.steps}"])
+        key = (cfg.data.target_episodes, cfg.finetune.from_pretrained, cfg.pretrain.action_source)
+        src = sources[key]
+        seen.add(key)
+        assert cfg.value == can.value and (cfg.value.plan_bank, cfg.value.steps, cfg.value.batch_size) == (8, 20000, 64)
+        assert cfg.to_dict() | {"name": None, "value": None, "stage_dirs": None, "grid": None} == (
+            src.to_dict() | {"name": None, "value": None, "stage_dirs": None, "grid": None})
+        for stage in ("policy", "finetune") + (("pretrain",) if cfg.finetune.from_pretrained else ()):
+            assert cfg.run_dir(stage) == src.run_dir(stage), (v.set, stage)
+        for stage in ("value", "eval"):
+            assert cfg.run_dir(stage) != src.run_dir(stage) and str(cfg.run_dir(stage)).endswith(f"_value20000/{stage}")
+    assert seen == set(sources)
