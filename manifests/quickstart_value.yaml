@@ -1,16 +1,17 @@
 # How long the quickstart's value trains, on the quickstart's own dev episodes: its policy and
-# world model steered by three values, beside BC, on the 30 paired dev episodes `lps quickstart`
+# world model steered by six values, beside BC, on the 30 paired dev episodes `lps quickstart`
 # evaluates (3 evaluation seeds x 10, horizon 150):
 # - the value quickstart.yaml trains (20000 steps of 64 windows from a plan bank of 8 policy
 #   plans per window, the four-task grids' setting): the first row, the quickstart's own runs;
-# - the same bank, 10000 and 4000 steps;
+# - the same bank, 15000, 10000, 4000 and 2000 steps (one training run stopped at four points);
 # - the value the quickstart trained before (300 steps of 16 windows, one fresh plan each).
 #
 #   lps quickstart && lps experiment manifests/quickstart_value.yaml
 #
 # The table lands in runs/quickstart/runs/quickstart_value/experiment/. After `lps quickstart`
-# only the two other values train and are evaluated (~10 min on 2 cores); from a fresh clone the store_recipe collects the quickstart's store (the same scripted demos:
-# the same robots, episodes, cameras, image size and seed) and the grid trains what is missing.
+# only the other values train and are evaluated (~15 min on 2 cores). From a fresh clone the
+# store_recipe collects the quickstart's store (the same scripted demos: the same robots,
+# episodes, cameras, image size and seed) and the grid trains what is missing.
 # 30 paired episodes tell a gap of about 25 points from chance, not a smaller one.
 name: quickstart_value
 store: runs/quickstart/store.zarr
@@ -104,6 +105,12 @@ grid:
     methods: [bc, lps]
     names: {lps: "LPS, value 20000 x 64 (bank of 8 plans)"}
   - label: "quickstart"
+    set: ["name=quickstart_value15000", "stage_dirs.pretrain=runs/quickstart/runs/quickstart/pretrain",
+          "stage_dirs.policy=runs/quickstart/runs/quickstart/policy",
+          "stage_dirs.finetune=runs/quickstart/runs/quickstart/finetune", "value.steps=15000"]
+    methods: [lps]
+    names: {lps: "LPS, value 15000 x 64 (bank of 8 plans)"}
+  - label: "quickstart"
     set: ["name=quickstart_value10000", "stage_dirs.pretrain=runs/quickstart/runs/quickstart/pretrain",
           "stage_dirs.policy=runs/quickstart/runs/quickstart/policy",
           "stage_dirs.finetune=runs/quickstart/runs/quickstart/finetune", "value.steps=10000"]
@@ -116,6 +123,12 @@ grid:
           "value.ckpt_every=1000", "value.log_every=100"]
     methods: [lps]
     names: {lps: "LPS, value 4000 x 64 (bank of 8 plans)"}
+  - label: "quickstart"
+    set: ["name=quickstart_value2000", "stage_dirs.pretrain=runs/quickstart/runs/quickstart/pretrain",
+          "stage_dirs.policy=runs/quickstart/runs/quickstart/policy",
+          "stage_dirs.finetune=runs/quickstart/runs/quickstart/finetune", "value.steps=2000", "value.ckpt_every=1000", "value.log_every=100"]
+    methods: [lps]
+    names: {lps: "LPS, value 2000 x 64 (bank of 8 plans)"}
   - label: "quickstart"
     set: ["name=quickstart_value300", "stage_dirs.pretrain=runs/quickstart/runs/quickstart/pretrain",
           "stage_dirs.policy=runs/quickstart/runs/quickstart/policy",

@@ -204,7 +204,7 @@ def test_the_quickstart_value_grid_steers_the_quickstarts_own_runs_on_dev_episod
         assert (cfg.value.units, cfg.value.horizon, cfg.value.mode) == (quick.value.units, quick.value.horizon, "lps")
     assert rows[0].run_dir("value") == quick.run_dir("value")
     assert len({str(cfg.run_dir("value")) for cfg in rows}) == len(rows)
-    assert [(cfg.value.plan_bank, cfg.value.steps) for cfg in rows[1:]] == [(8, 10000), (8, 4000), (0, 300)]
+    assert [(cfg.value.plan_bank, cfg.value.steps) for cfg in rows[1:]] == [(8, 15000), (8, 10000), (8, 4000), (8, 2000), (0, 300)]
     data = QuickstartData()
     collected = {(c.robot, c.episodes, c.image_size, tuple(c.cameras), c.seed) for c in grid.store_recipe.collect}
     assert collected == {(r, n, data.image_size, data.cameras, quick.seed) for r, n in
