@@ -37,18 +37,35 @@ class SinusoidalEmbedding(nn.Module):
         return torch.cat([ang.sin(), ang.cos()], dim=-1)
 
 
+GEMM_CAPABILITIES = ("AVX2",)
+"""CPU capabilities (``torch.backends.cpu.get_cpu_capability()``) on which :class:`TemporalConv`
+computes its convolutions as one matrix product. Measured on an AMD EPYC with AVX2 only: the
+deepest level (64x256x4, kernel 5) ran 1.5-1.7x faster as one GEMM. On an AMD EPYC with
+AVX512-BF16, ``nn.Conv1d``'s own kernel was faster: a decision's sampling of 16-64 plans took
+0.62-0.80x as long with it (``benchmarks/speedup.py``, ``speedup_avx512_*.json``). On CUDA and on
+every other CPU, the library's kernel."""
+
+
+def gemm_convolutions(x: torch.Tensor) -> bool:
+    """Whether :class:`TemporalConv` computes ``x``'s convolution as one GEMM
+    (:data:`GEMM_CAPABILITIES`); the two ways agree to float rounding."""
+    return x.device.type == "cpu" and torch.backends.cpu.get_cpu_capability() in GEMM_CAPABILITIES
+
+
 class TemporalConv(nn.Conv1d):
     """``nn.Conv1d`` (zero padding, no dilation or groups; the same parameters and state-dict
-    keys) computed as one matrix product over the unfolded windows: (N * T_out, C * K) x
-    (C * K, O). The action sequences here are 4-16 steps long, where the library's direct
-    convolution spends much of its time outside the arithmetic (the deepest level, 64x256x4 with
-    kernel 5, ran 1.5-1.7x faster as one GEMM on the CPU); the same outputs and gradients to
-    float rounding."""
+    keys) that, on the CPUs of :data:`GEMM_CAPABILITIES`, is computed as one matrix product over
+    the unfolded windows: (N * T_out, C * K) x (C * K, O). The action sequences here are 4-16
+    steps long, where on those CPUs the library's direct convolution spends much of its time
+    outside the arithmetic. Elsewhere it is ``nn.Conv1d`` itself. The same outputs and gradients
+    either way, to float rounding."""
 
     def __init__(self, cin: int, cout: int, kernel: int, stride: int = 1, padding: int = 0):
         super().__init__(cin, cout, kernel, stride=stride, padding=padding)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not gemm_convolutions(x):
+            return super().forward(x)
         n, c, _ = x.shape
         o, _, k = self.weight.shape
         p, st = self.padding[0], self.stride[0]

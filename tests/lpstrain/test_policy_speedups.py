@@ -139,12 +139,18 @@ def test_bfloat16_autocast_keeps_the_loss_curve_on_a_fixed_batch():
     np.testing.assert_allclose(bf16, f32, rtol=0.02)  # the same curve, to bfloat16's precision
 
 
+@pytest.mark.parametrize("gemm", [True, False], ids=["gemm", "library"])
 @pytest.mark.parametrize("cin,cout,kernel,stride,padding,length", [(3, 16, 5, 1, 2, 16), (16, 16, 3, 2, 1, 16),
                                                                    (32, 32, 5, 1, 2, 4), (32, 8, 3, 2, 1, 5)])
-def test_temporal_conv_is_conv1d_with_its_parameters(cin, cout, kernel, stride, padding, length):
-    """The UNet's GEMM convolution gives nn.Conv1d's outputs and gradients, and loads its state dict."""
+def test_temporal_conv_is_conv1d_with_its_parameters(cin, cout, kernel, stride, padding, length, gemm, monkeypatch):
+    """The UNet's convolution gives nn.Conv1d's outputs and gradients and loads its state dict,
+    as one GEMM (the CPUs of GEMM_CAPABILITIES) and as the library's kernel (the others)."""
+    from lpstrain.policy import unet
     from lpstrain.policy.unet import TemporalConv
 
+    here = torch.backends.cpu.get_cpu_capability()
+    monkeypatch.setattr(unet, "GEMM_CAPABILITIES", (here,) if gemm else ())
+    assert unet.gemm_convolutions(torch.zeros(1, cin, length)) is gemm
     torch.manual_seed(0)
     ref = torch.nn.Conv1d(cin, cout, kernel, stride=stride, padding=padding)
     conv = TemporalConv(cin, cout, kernel, stride, padding)
@@ -193,3 +199,14 @@ def test_stem_relu_after_the_max_pool_is_relu_before_it():
     for a, b in zip(ga, gb):
         torch.testing.assert_close(a, b)
     assert list(enc.state_dict())[:3] == ["stem.0.weight", "stem.1.weight", "stem.1.bias"]  # checkpoints load
+
+
+def test_the_unet_convolutions_are_one_gemm_only_on_the_cpus_measured_faster():
+    """GEMM convolutions where the measurement said so (AVX2 CPUs), the library's elsewhere: on
+    another device (``meta`` stands in for CUDA) and on a CPU of another capability."""
+    from lpstrain.policy import unet
+
+    assert unet.GEMM_CAPABILITIES == ("AVX2",)
+    cpu = torch.zeros(2, 4, 8)
+    assert unet.gemm_convolutions(cpu) is (torch.backends.cpu.get_cpu_capability() == "AVX2")
+    assert not unet.gemm_convolutions(torch.zeros(2, 4, 8, device="meta"))
