@@ -42,8 +42,8 @@ GEMM_CAPABILITIES = ("AVX2",)
 computes its convolutions as one matrix product. Measured on an AMD EPYC with AVX2 only: the
 deepest level (64x256x4, kernel 5) ran 1.5-1.7x faster as one GEMM. On an AMD EPYC with
 AVX512-BF16, ``nn.Conv1d``'s own kernel was faster: a decision's sampling of 16-64 plans took
-0.62-0.80x as long with it (``benchmarks/speedup.py``, ``speedup_avx512_*.json``). On CUDA and on
-every other CPU, the library's kernel."""
+0.62-0.80x as long with it by hand, 0.81x in ``benchmarks/speedup.py`` (``speedup_avx512_*.json``).
+On CUDA (not measured) and on every other CPU, the library's kernel."""
 
 
 def gemm_convolutions(x: torch.Tensor) -> bool:
