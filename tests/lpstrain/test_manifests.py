@@ -217,24 +217,22 @@ def test_the_lift_value20000_grid_differs_from_the_lift_tables_in_the_value_alon
     (BC / LPS* / LPS-sim*) and of lift_sim_cpu_pretrain_action.yaml (eef, none) with the value
     the Can grid trains; every other setting is theirs, and its values and evaluations are its
     own, so neither table's runs are touched."""
+    from lpstrain.experiment import variant_overrides
+
     root = MANIFESTS[0].parent
     can = load_config(root / "can_sim_cpu.yaml")
     sources = {}
     for name in ("lift_sim_cpu.yaml", "lift_sim_cpu_pretrain_action.yaml"):
-        for v in load_config(root / name).grid:
-            cfg = load_config(root / name, v.set)
+        for i, v in enumerate(load_config(root / name).grid):
             if set(v.methods) != {"bc"}:
-                key = (cfg.data.target_episodes, cfg.finetune.from_pretrained, cfg.pretrain.action_source)
-                sources[key] = load_config(root / name, [*v.set, *(
-                    [f"finetune.steps={cfg.pretrain.steps + cfg.finetune.steps}"] if v.compute_matched else [])])
-    grid = load_config(root / "lift_sim_cpu_value20000.yaml")
+                cfg = load_config(root / name, variant_overrides(root / name, v, i, []))
+                sources[(cfg.data.target_episodes, cfg.finetune.from_pretrained, cfg.pretrain.action_source)] = cfg
+    path = root / "lift_sim_cpu_value20000.yaml"
+    grid = load_config(path)
     assert grid.train_seeds == load_config(root / "lift_sim_cpu.yaml").train_seeds
     seen = set()
-    for v in grid.grid:
-        cfg = load_config(root / "lift_sim_cpu_value20000.yaml", v.set)
-        if v.compute_matched:
-            cfg = load_config(root / "lift_sim_cpu_value20000.yaml",
-                              [*v.set, f"finetune.steps={cfg.pretrain.steps + cfg.finetune.steps}"])
+    for i, v in enumerate(grid.grid):
+        cfg = load_config(path, variant_overrides(path, v, i, []))
         key = (cfg.data.target_episodes, cfg.finetune.from_pretrained, cfg.pretrain.action_source)
         src = sources[key]
         seen.add(key)
