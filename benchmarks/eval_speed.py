@@ -6,6 +6,9 @@ Loops, each over the same episode seeds (episode ``i`` resets with ``episode_see
 
 * ``sequential``: :func:`lpstrain.policy.rollout.run_episode` one episode after another in one
   process (``lps eval`` with ``eval.workers=1 eval.envs=1``);
+* ``sequential_full_render``: the same loop with every geom of the scene drawn on every render
+  (``make_env(cull_geoms=False)``): the loop as it ran before renders left out the geoms outside
+  each camera's view (the same images; ``render_speed.py``);
 * ``sequential_workers2``: the same loop in two processes side by side, each with its own env
   and policy at one torch thread, half of the episodes each (``eval.workers=2``, what the grid
   runs: two (method, seed) jobs at a time);
@@ -22,7 +25,8 @@ Loops, each over the same episode seeds (episode ``i`` resets with ``episode_see
 Methods (``--methods``): ``bc``, a ``small`` policy with random weights (it never succeeds, so
 every episode runs to the horizon and every loop does the same steps); ``lps``, steering with a
 ``small`` world model and value of random weights (``--plans`` plans, ``--execute`` steps each).
-Two 84 px cameras; the world model sees agentview.
+Two 84 px cameras; the world model sees ``--wm-camera`` (agentview; the grids' world models see
+robot0_eye_in_hand, which is then rendered on every frame).
 
     python benchmarks/eval_speed.py [--episodes 4] [--steps 200] [--envs 2 4] [--methods bc lps]
 
@@ -72,10 +76,10 @@ def make_policy(preset: str) -> DiffusionPolicy:
     return DiffusionPolicy(cfg, CAMS, A, an, P, pn).eval()
 
 
-def make_steering(policy: DiffusionPolicy, preset: str, plans: int, execute: int) -> Steering:
+def make_steering(policy: DiffusionPolicy, preset: str, plans: int, execute: int, wm_camera: str) -> Steering:
     torch.manual_seed(1)
     cfg = load_config(None, [f"preset={preset}"])
-    wm = WorldModel(cfg.world_model, A, ["agentview"]).eval()
+    wm = WorldModel(cfg.world_model, A, [wm_camera]).eval()
     value = RobustValue(wm.feature_dim, cfg.value.units, cfg.value.layers).eval()
     norm = Normalizer({"min": [-1.0] * A, "max": [1.0] * A}, "minmax")
     return Steering(wm, norm, policy, value, num_plans=plans, horizon=execute, context=4)
@@ -87,7 +91,7 @@ class Method:
     def __init__(self, name: str, args: argparse.Namespace):
         self.name = name
         self.policy = make_policy(args.preset)
-        self.steering = make_steering(self.policy, args.preset, args.plans, args.execute) if name == "lps" else None
+        self.steering = make_steering(self.policy, args.preset, args.plans, args.execute, args.wm_camera) if name == "lps" else None
 
     def run_sequential(self, env, seeds: list[int], steps: int) -> list[int]:
         """Today's loop (:func:`rollout_policy`'s body) over ``seeds``; the episodes' lengths."""
@@ -153,6 +157,7 @@ def main() -> None:
     ap.add_argument("--plans", type=int, default=64, help="lps: plans per decision (eval.num_plans)")
     ap.add_argument("--execute", type=int, default=16, help="lps: steps executed per plan (eval.execute_steps)")
     ap.add_argument("--preset", default="small")
+    ap.add_argument("--wm-camera", default="agentview", choices=CAMS, help="lps: the camera the world model sees")
     ap.add_argument("--robot", default="Panda")
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1,
                     help="torch threads of the sequential and batched loops' planner (default: every core, as "
@@ -164,11 +169,13 @@ def main() -> None:
     seeds = [episode_seed(args.seed, i) for i in range(args.episodes)]
     make = functools.partial(make_env, args.robot, "Lift", cameras=CAMS, image_size=84, seed=args.seed, horizon=args.steps)
     env = make()
+    env_full_render = make(cull_geoms=False)
     pools = {n: EnvPool(make, n) for n in args.envs}
     ctx = mp.get_context("spawn")
     out = {"benchmark": "eval_speed", "preset": args.preset, "robot": args.robot, "steps": args.steps,
            "episodes": args.episodes, "rounds": args.rounds, "threads": args.threads, "cpu_count": os.cpu_count(),
-           "torch": torch.__version__, "lps_plans": args.plans, "lps_execute_steps": args.execute, "methods": {}}
+           "torch": torch.__version__, "lps_plans": args.plans, "lps_execute_steps": args.execute, "wm_camera": args.wm_camera,
+           "methods": {}}
     try:
         for method in args.methods:
             m = Method(method, args)
@@ -183,6 +190,9 @@ def main() -> None:
 
             def sequential() -> list[int]:
                 return m.run_sequential(env, seeds, args.steps)
+
+            def sequential_full_render() -> list[int]:
+                return m.run_sequential(env_full_render, seeds, args.steps)
 
             def sequential_workers2() -> list[int]:
                 for k, (conn, _) in enumerate(workers):
@@ -207,7 +217,8 @@ def main() -> None:
                         env.step(zero)
                 return [args.steps] * len(seeds)
 
-            loops = {"sequential": sequential, "sequential_workers2": sequential_workers2}
+            loops = {"sequential": sequential, "sequential_full_render": sequential_full_render,
+                     "sequential_workers2": sequential_workers2}
             for n in args.envs:
                 for g in args.groups:
                     loops[f"batched_envs{n}" + (f"_g{g}" if g > 1 else "")] = batched(n, g)
@@ -239,16 +250,21 @@ def main() -> None:
                 "best_batched": best,
                 "best_batched_over_sequential_workers2": res[best]["episodes_per_min"] / res["sequential_workers2"]["episodes_per_min"],
                 "best_batched_over_sequential": res[best]["episodes_per_min"] / res["sequential"]["episodes_per_min"],
+                "best_batched_over_sequential_full_render": res[best]["episodes_per_min"]
+                / res["sequential_full_render"]["episodes_per_min"],
                 # 1.0: as fast as its simulator processes alone
                 "best_batched_share_of_its_floor": res[best]["episodes_per_min"]
                 / res[f"floor_envs{best.split('envs')[1].split('_')[0]}"]["episodes_per_min"],
                 # the work per episode (CPU-s of every process), which machine load does not change
                 "cpu_per_episode_sequential_over_best_batched": res["sequential"]["cpu_s_per_episode"]
                 / res[best]["cpu_s_per_episode"],
+                "cpu_per_episode_sequential_full_render_over_best_batched":
+                res["sequential_full_render"]["cpu_s_per_episode"] / res[best]["cpu_s_per_episode"],
             }
             print(json.dumps(out["methods"][method], indent=2), flush=True)
     finally:
         env.close()
+        env_full_render.close()
         for pool in pools.values():
             pool.close()
     out["load_average"] = list(os.getloadavg())

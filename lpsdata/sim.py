@@ -41,7 +41,8 @@ shoulder), ``robot0_eye_in_hand`` / ``robot1_eye_in_hand``, ``frontview``, ``bir
 
 Rendering is done with our own ``mujoco.Renderer`` per camera (robosuite's camera observables
 are off) with MSAA off and planar reflections off: ~3x faster on a CPU (EGL, llvmpipe) with
-near-identical images. ``hard_reset=False`` makes a reset take milliseconds; the model is built
+near-identical images. Each render leaves out the geoms outside the camera's view
+(:func:`cull_outside_view`; the same pixels), which a wrist camera mostly is. ``hard_reset=False`` makes a reset take milliseconds; the model is built
 once per env, so one env serves many episodes.
 """
 
@@ -161,6 +162,46 @@ def episode_seed(base_seed: int, index: int) -> int:
     return int(np.random.SeedSequence([int(base_seed), int(index)]).generate_state(1, dtype=np.uint32)[0])
 
 
+def cull_outside_view(scene: Any, aspect: float, margin: float = 1.05) -> int:
+    """Leave out of ``scene`` (a ``mujoco.MjvScene`` after ``mjv_updateScene``) the geoms whose
+    bounding sphere (``modelrbound``, widened by ``margin``) lies wholly outside its camera's view
+    frustum, by setting their type to ``mjGEOM_NONE``, which ``mjr_render`` skips; returns how
+    many geoms are left to draw. ``aspect``: the viewport's width / height (the frustum's width
+    when the camera leaves it to the viewport, as fixed cameras do).
+
+    A CPU rasterizer spends its time per triangle, not per pixel, at our image sizes, so a
+    camera that sees a small part of the scene (a wrist camera) draws several times fewer
+    triangles. The image is the same pixel for pixel: a geom outside the frustum draws no
+    fragment. That holds without shadows and reflections (a geom out of view can cast either
+    into it), so the caller culls only when both are off; geoms without a bounding sphere
+    (planes, decor) and orthographic cameras are left alone."""
+    import mujoco
+
+    # without stereo, mjr_render draws from the average of the two eyes' cameras (each eye is
+    # half the model's inter-pupillary distance to one side)
+    cam = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
+    n = scene.ngeom
+    if cam.orthographic or n == 0 or scene.stereo != mujoco.mjtStereo.mjSTEREO_NONE:
+        return n
+    geoms = [scene.geoms[i] for i in range(n)]
+    radius = np.array([g.modelrbound for g in geoms]) * margin
+    v = np.array([g.pos for g in geoms]) - np.asarray(cam.pos)
+    fwd, up = np.asarray(cam.forward), np.asarray(cam.up)
+    z, y, x = v @ fwd, v @ up, v @ np.cross(fwd, up)
+    near = cam.frustum_near
+    half = cam.frustum_width or 0.5 * aspect * (cam.frustum_top - cam.frustum_bottom)
+    out = z + radius < near
+    # each side plane passes through the eye: coordinate = slope * depth; the sphere is outside
+    # when its centre is beyond the plane by more than its radius
+    for coord, slope, side in ((x, (cam.frustum_center + half) / near, 1.0), (x, (cam.frustum_center - half) / near, -1.0),
+                               (y, cam.frustum_top / near, 1.0), (y, cam.frustum_bottom / near, -1.0)):
+        out |= side * (coord - slope * z) / np.sqrt(1.0 + slope * slope) > radius
+    out &= radius > 0
+    for i in np.flatnonzero(out):
+        geoms[i].type = mujoco.mjtGeom.mjGEOM_NONE
+    return n - int(out.sum())
+
+
 class SimEnv:
     """A robosuite env with store-keyed observations and fast offscreen rendering.
 
@@ -177,6 +218,7 @@ class SimEnv:
         horizon: int,
         control_freq: int,
         gripper: str | None = None,
+        cull_geoms: bool = True,
     ):
         check_task_robot(task, robot)
         suite = import_robosuite()
@@ -222,6 +264,8 @@ class SimEnv:
             raise LpsError(f"camera {missing[0]!r} does not exist in {task}/{robot}: cameras are {', '.join(valid)}")
         self._renderer = None
         self._renderer_model = None
+        self._cull = bool(cull_geoms)
+        self.cull_geoms = False
         self._mujoco = mujoco
         self._make_renderer()
         self._obs: dict[str, np.ndarray] = {}
@@ -250,6 +294,11 @@ class SimEnv:
         self._renderer = mujoco.Renderer(model, height=h, width=w)
         self._renderer_model = model
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        shadows = bool(model.light_castshadow.any()) and bool(self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW])
+        self.cull_geoms = self._cull and not shadows
+        """Whether :meth:`render` leaves out the geoms outside the camera's view
+        (:func:`cull_outside_view`): the same images, fewer triangles. Off where a light casts
+        shadows (robosuite's task lights do not) or when made with ``cull_geoms=False``."""
 
     def load_model_xml(self, xml: str) -> None:
         """Rebuild the simulation from a MuJoCo XML (a recorded demo's ``model_file``), so that
@@ -364,6 +413,9 @@ class SimEnv:
         if self._renderer is None or self._renderer_model is not self.raw.sim.model._model:
             self._make_renderer()  # the sim was rebuilt (reset_from_xml_string, e.g. by a wrapper)
         self._renderer.update_scene(self.raw.sim.data._data, camera=camera)
+        if self.cull_geoms:
+            h, w = self.image_size
+            cull_outside_view(self._renderer.scene, w / h)
         return self._renderer.render()
 
     def _make_obs(self, raw_obs: dict[str, np.ndarray], cameras: Sequence[str] | None = None) -> dict[str, np.ndarray]:
@@ -404,14 +456,17 @@ def make_env(
     horizon: int | None = None,
     control_freq: int = DEFAULT_CONTROL_FREQ,
     gripper: str | None = None,
+    cull_geoms: bool = True,
 ) -> SimEnv:
     """Build a :class:`SimEnv`. ``cameras=()`` skips rendering (low-dim only, ~5x faster).
     ``horizon`` defaults to the task's :data:`DEFAULT_HORIZON`. A bimanual task
     (:data:`BIMANUAL`) puts two ``robot`` arms in it. ``gripper``: a robosuite gripper class
-    (e.g. ``Robotiq140Gripper``) on every arm instead of the robot's own (None)."""
+    (e.g. ``Robotiq140Gripper``) on every arm instead of the robot's own (None).
+    ``cull_geoms=False`` draws every geom of the scene on every render (the same images,
+    slower: :func:`cull_outside_view`)."""
     check_task_robot(task, robot)
     horizon = DEFAULT_HORIZON[task] if horizon is None else int(horizon)
-    return SimEnv(robot, task, cameras, image_size, seed, horizon, control_freq, gripper)
+    return SimEnv(robot, task, cameras, image_size, seed, horizon, control_freq, gripper, cull_geoms)
 
 
 def check_gripper(gripper: str | None) -> None:

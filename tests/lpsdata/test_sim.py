@@ -70,6 +70,76 @@ def test_reset_seed_fixes_placement_and_step_contract(panda_env):
     assert s.dtype == np.float64 and s.shape == (1 + panda_env.raw.sim.model.nq + panda_env.raw.sim.model.nv,)
 
 
+def test_renders_leave_out_geoms_outside_the_view_with_the_same_pixels():
+    """Culling the geoms outside a camera's frustum changes no pixel, along an expert's episode
+    (the arm moving through both views), at the evaluation's 84 px; the wrist camera draws
+    fewer geoms than the scene has."""
+    from lpsdata.experts import make_expert
+    from lpsdata.sim import cull_outside_view, make_env
+
+    with make_env("Panda", "Lift", cameras=CAMS, image_size=84, seed=0) as env:
+        assert env.cull_geoms  # robosuite's lights cast no shadows
+        env.reset(seed=2)
+        expert = make_expert(env, np.random.default_rng(0))
+        expert.reset()
+        drawn = []
+        for t in range(60):
+            env.step(expert.act().astype(np.float32), cameras=[])
+            if t % 4:
+                continue
+            for cam in CAMS:
+                env.cull_geoms = False
+                full = env.render(cam)
+                env.cull_geoms = True
+                np.testing.assert_array_equal(env.render(cam), full, err_msg=f"{cam} at step {t}")
+            env._renderer.update_scene(env.raw.sim.data._data, camera="robot0_eye_in_hand")
+            scene = env._renderer.scene
+            drawn.append((cull_outside_view(scene, 1.0), scene.ngeom))
+    assert all(kept < n for kept, n in drawn)
+    assert np.mean([kept / n for kept, n in drawn]) < 0.7
+
+
+def test_cull_outside_view_keeps_exactly_the_spheres_that_reach_into_the_frustum(panda_env):
+    """Spheres placed around the (averaged) camera: in front, behind, beyond each side plane by
+    more or less than their radius, before the near plane; geoms without a radius stay."""
+    import mujoco
+
+    from lpsdata.sim import cull_outside_view
+
+    r = panda_env._renderer
+    r.update_scene(panda_env.raw.sim.data._data, camera="agentview")
+    scene = r.scene
+    cam = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
+    pos, fwd, up = np.asarray(cam.pos), np.asarray(cam.forward), np.asarray(cam.up)
+    right = np.cross(fwd, up)
+    near, top = cam.frustum_near, cam.frustum_top
+    half = 0.5 * (cam.frustum_top - cam.frustum_bottom)  # square viewport
+    d = 2.0
+    edge_x, edge_y = half / near * d, top / near * d  # where the right and top planes are at depth d
+    # (offset from the camera, radius, kept): a point beyond a side plane by s along the
+    # image axis is s * cos(atan(slope)) from the plane
+    cos_x, cos_y = 1 / np.sqrt(1 + (half / near) ** 2), 1 / np.sqrt(1 + (top / near) ** 2)
+    cases = [
+        (d * fwd, 0.1, True),
+        (-d * fwd, 0.1, False),  # behind the camera
+        (d * fwd + (edge_x + 0.2) * right, 0.2 * cos_x * 1.1, True),  # reaches back across the right plane
+        (d * fwd + (edge_x + 0.2) * right, 0.2 * cos_x * 0.9, False),
+        (d * fwd - (edge_x + 0.2) * right, 0.2 * cos_x * 0.9, False),  # left
+        (d * fwd + (edge_y + 0.3) * up, 0.3 * cos_y * 1.1, True),
+        (d * fwd + (edge_y + 0.3) * up, 0.3 * cos_y * 0.9, False),  # top
+        (d * fwd - (edge_y + 0.3) * up, 0.3 * cos_y * 0.9, False),  # bottom
+        (0.5 * near * fwd, 0.1 * near, False),  # wholly before the near plane
+        (-d * fwd, 0.0, True),  # no bounding sphere (a plane): left alone
+    ]
+    scene.ngeom = len(cases)
+    for g, (offset, radius, _) in zip(scene.geoms, cases):
+        g.type, g.pos, g.modelrbound = mujoco.mjtGeom.mjGEOM_SPHERE, pos + offset, radius / 1.05
+    kept = cull_outside_view(scene, 1.0)
+    drawn = [scene.geoms[i].type != mujoco.mjtGeom.mjGEOM_NONE for i in range(len(cases))]
+    assert drawn == [k for *_, k in cases]
+    assert kept == sum(drawn)
+
+
 def test_experts_are_diverse(panda_env):
     """Two seeds give different paths and lengths (not one memorized trajectory)."""
     from lpsdata.experts import make_expert, run_episode
