@@ -20,7 +20,9 @@
 # the hammer's handle; Kinova3's hands lean out at the hand-over, beyond its reach pointing
 # down), so the world model pretrains on the three other robots' flow as the paper does
 # (store_recipe below collects them). A Transport demo is ~550 steps (expert_transport.json),
-# about a minute to collect with two 64 px cameras: the store's 350 demos take about 3 h on two cores.
+# about a minute to collect with two 64 px cameras: the store's 350 demos took about 3 h on two
+# cores before renders left out the geoms outside each camera's view (a Transport collection step
+# is 0.56x since, benchmarks/results/render_speed.json: about 2 h).
 name: transport_sim_cpu
 store: data/transport_sim.zarr
 preset: small
