@@ -59,7 +59,7 @@ def measure(task: str, robot: str, size: int, steps: int, seed: int) -> dict:
                 out[cam]["differing_pixels"] += int((images[True] != images[False]).any(-1).sum())
                 env._renderer.update_scene(env.raw.sim.data._data, camera=cam)
                 n = env._renderer.scene.ngeom
-                out[cam]["drawn"].append(cull_outside_view(env._renderer.scene, size / size) / n)
+                out[cam]["drawn"].append(cull_outside_view(env._renderer.scene, 1.0) / n)  # square images
             frames += 1
     cameras = {}
     for cam, v in out.items():

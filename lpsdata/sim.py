@@ -42,8 +42,9 @@ shoulder), ``robot0_eye_in_hand`` / ``robot1_eye_in_hand``, ``frontview``, ``bir
 Rendering is done with our own ``mujoco.Renderer`` per camera (robosuite's camera observables
 are off) with MSAA off and planar reflections off: ~3x faster on a CPU (EGL, llvmpipe) with
 near-identical images. Each render leaves out the geoms outside the camera's view
-(:func:`cull_outside_view`; the same pixels), which a wrist camera mostly is. ``hard_reset=False`` makes a reset take milliseconds; the model is built
-once per env, so one env serves many episodes.
+(:func:`cull_outside_view`; the same pixels), which a wrist camera mostly is.
+``hard_reset=False`` makes a reset take milliseconds; the model is built once per env, so one
+env serves many episodes.
 """
 
 from __future__ import annotations
@@ -264,8 +265,11 @@ class SimEnv:
             raise LpsError(f"camera {missing[0]!r} does not exist in {task}/{robot}: cameras are {', '.join(valid)}")
         self._renderer = None
         self._renderer_model = None
-        self._cull = bool(cull_geoms)
-        self.cull_geoms = False
+        self.cull_geoms = bool(cull_geoms)
+        """Whether :meth:`render` leaves out the geoms outside the camera's view
+        (:func:`cull_outside_view`): the same images, fewer triangles. It never does where a
+        light casts shadows (:attr:`_shadows`; robosuite's task lights cast none)."""
+        self._shadows = False
         self._mujoco = mujoco
         self._make_renderer()
         self._obs: dict[str, np.ndarray] = {}
@@ -294,11 +298,8 @@ class SimEnv:
         self._renderer = mujoco.Renderer(model, height=h, width=w)
         self._renderer_model = model
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        shadows = bool(model.light_castshadow.any()) and bool(self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW])
-        self.cull_geoms = self._cull and not shadows
-        """Whether :meth:`render` leaves out the geoms outside the camera's view
-        (:func:`cull_outside_view`): the same images, fewer triangles. Off where a light casts
-        shadows (robosuite's task lights do not) or when made with ``cull_geoms=False``."""
+        # a geom out of view can shade the image: no culling then
+        self._shadows = bool(model.light_castshadow.any()) and bool(self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW])
 
     def load_model_xml(self, xml: str) -> None:
         """Rebuild the simulation from a MuJoCo XML (a recorded demo's ``model_file``), so that
@@ -413,7 +414,7 @@ class SimEnv:
         if self._renderer is None or self._renderer_model is not self.raw.sim.model._model:
             self._make_renderer()  # the sim was rebuilt (reset_from_xml_string, e.g. by a wrapper)
         self._renderer.update_scene(self.raw.sim.data._data, camera=camera)
-        if self.cull_geoms:
+        if self.cull_geoms and not self._shadows:
             h, w = self.image_size
             cull_outside_view(self._renderer.scene, w / h)
         return self._renderer.render()

@@ -78,7 +78,7 @@ def test_renders_leave_out_geoms_outside_the_view_with_the_same_pixels():
     from lpsdata.sim import cull_outside_view, make_env
 
     with make_env("Panda", "Lift", cameras=CAMS, image_size=84, seed=0) as env:
-        assert env.cull_geoms  # robosuite's lights cast no shadows
+        assert env.cull_geoms and not env._shadows  # on by default; robosuite's lights cast no shadows
         env.reset(seed=2)
         expert = make_expert(env, np.random.default_rng(0))
         expert.reset()
