@@ -537,10 +537,17 @@ def find_checkpoint(path: str | Path) -> Path:
     :mod:`lpstrain.policy.select` chose one, else ``last``), a ``checkpoints`` directory or a
     checkpoint directory itself."""
     p = Path(path)
-    for cand in (p, p / "checkpoints" / "selected", p / "checkpoints" / "last", p / "selected", p / "last"):
+    cands = [p, p / "checkpoints" / "selected", p / "checkpoints" / "last", p / "selected", p / "last"]
+    if p.name.isdigit():  # a step as typed (checkpoints/6000): its directory is zero-padded
+        cands.append(p.with_name(f"{int(p.name):08d}"))
+    for cand in cands:
         if (cand / "model.safetensors").is_file():
             return cand.resolve()
-    raise LpsError(f"{p}: no checkpoint found (expected a run directory with checkpoints/last)")
+    kept = sorted({d.name for parent in (p, p / "checkpoints", p.parent) if parent.is_dir()
+                   for d in parent.iterdir() if (d / "model.safetensors").is_file()})
+    hint = f"; checkpoints there: {', '.join(kept)}" if kept else ""
+    raise LpsError(f"{p}: no checkpoint found (expected a run directory with checkpoints/last, "
+                   f"a checkpoints directory or a checkpoint){hint}")
 
 
 def cached_result(f: Path, key: dict[str, Any]) -> dict[str, Any] | None:

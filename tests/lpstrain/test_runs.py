@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 import torch
 
+from lpsdata.errors import LpsError
 from lpstrain.runs import Run, find_checkpoint, load_state, save_state
 
 
@@ -36,6 +38,9 @@ def test_checkpoint_round_trip_restores_weights_optimizer_and_rng(tmp_path):
     assert torch.equal(torch.randn(2), expected_next)  # torch RNG restored
     assert np.random.rand() == expected_np  # numpy RNG restored
     assert find_checkpoint(tmp_path / "run") == ckpt
+    assert find_checkpoint(tmp_path / "run" / "checkpoints" / "3") == ckpt  # the step as typed, unpadded
+    with pytest.raises(LpsError, match="checkpoints there: 00000003, last"):
+        find_checkpoint(tmp_path / "run" / "checkpoints" / "7")
     assert json.loads((ckpt / "stats.json").read_text()) == {"action": {"min": [0]}}
     assert not list(ckpt.rglob("*.pt")) and not list(ckpt.rglob("*.pkl"))
     run.finish()
