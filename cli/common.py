@@ -24,6 +24,7 @@ seconds).
 from __future__ import annotations
 
 import functools
+import inspect
 import re
 import sys
 from collections.abc import Callable, Sequence
@@ -75,13 +76,26 @@ def user_errors(fn: F) -> F:
 
 
 # ---------------------------------------------------------------------------------- the app
+def one_line_summaries(group: Any) -> None:
+    """Give every command under ``group`` (recursively) that has no ``short_help`` the first
+    paragraph of its docstring on one line. Typer's command lists keep a docstring's line breaks
+    in rich mode, so a wrapped docstring would show its source's breaks in ``lps --help``."""
+    for cmd in getattr(group, "commands", {}).values():
+        if cmd.short_help is None and cmd.help:
+            first = inspect.cleandoc(cmd.help).partition("\f")[0].split("\n\n")[0]
+            cmd.short_help = " ".join(first.split())
+        one_line_summaries(cmd)
+
+
 class LpsGroup(TyperGroup):
     """The root command: a usage error (missing option, bad value, unknown command) is one line
     ``error: <command>: <what> (see <command> --help)`` on stderr with exit 1, instead of a
-    framed box with exit 2."""
+    framed box with exit 2. Command lists show each command's summary on one line
+    (:func:`one_line_summaries`)."""
 
     def main(self, args: Sequence[str] | None = None, prog_name: str | None = None, complete_var: str | None = None,
              standalone_mode: bool = True, **extra: Any) -> Any:
+        one_line_summaries(self)
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         try:

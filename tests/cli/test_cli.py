@@ -37,6 +37,18 @@ def test_help_lists_the_command_groups():
         assert group in out
 
 
+def test_command_lists_show_each_summary_on_one_line():
+    """A docstring wrapped in the source is one line in ``lps --help`` on a wide terminal."""
+    out = subprocess.run([sys.executable, "-m", "cli.main", "--help"], capture_output=True, text=True,
+                         env={**os.environ, "COLUMNS": "400"}).stdout
+    rows = {line.split()[1]: line for line in out.splitlines() if line.startswith("│ ") and len(line.split()) > 2}
+    assert "(action, proprio, reward), store them in the dataset attrs" in rows["stats"]
+    assert "Runs resume from their last checkpoint; a finished stage is reused." in rows["train"]
+    sub = subprocess.run([sys.executable, "-m", "cli.main", "flow", "--help"], capture_output=True, text=True,
+                         env={**os.environ, "COLUMNS": "400"}).stdout
+    assert all(len(line.split()) > 2 for line in sub.splitlines() if line.startswith("│ ") and line.strip("│ "))
+
+
 def test_collect_help_names_every_expert_pair_and_its_gripper():
     """``lps collect robosuite --help`` lists the pairs lpsdata.experts has, and the grippers."""
     from lpsdata.experts import EXPERT_GRIPPERS, EXPERT_TASKS
