@@ -1,19 +1,30 @@
 # The grid of manifests/square_sim.yaml (BC / LPS* / LPS-sim* at 30 and 50 Panda demos) at the
 # budget of manifests/lift_sim_cpu.yaml (two CPU cores), under the same protocol: the same
-# model sizes, steps, training seeds, dev selection and paired test episodes, at
-# NutAssemblySquare's robomimic horizon (lpsdata.sim.EVAL_HORIZON). Same store as square_sim.yaml.
+# model sizes, training seeds, dev selection and paired test episodes, at NutAssemblySquare's
+# robomimic horizon (lpsdata.sim.EVAL_HORIZON), with the policy's steps chosen for this task
+# on dev episodes (below). Same store as square_sim.yaml.
 #
 #   lps experiment manifests/square_sim_cpu.yaml
 #
-# Cost: lift_sim_cpu.yaml's estimate, with longer episodes: the scripted demos are ~3x as long
-# as Lift's (benchmarks/results/expert_success.json), and a failed rollout runs the whole
-# horizon.
+# Cost, one core per job (steps timed on the AMD EPYC with AVX512-BF16): the store about 1.5-2 h;
+# 6 policies of 30000 steps at ~0.15 s about 7.5 h, their dev curves (6 checkpoints x 20 episodes)
+# about 1.2 h; world models about 2 h; values about 2 h; the test episodes about 2 h (a failed
+# rollout runs the whole 400-step horizon). About 15 h after the store.
 #
 # Pretraining on the three other robots as the paper does (IIWA, UR5e, Kinova3). UR5e and
 # Kinova3 collect with the Robotiq 140 gripper (IIWA's) instead of their own Robotiq 85,
 # which stops with the fingertips ~5.6 cm apart in robosuite 1.5.2 and cannot close on the
 # nut's 3.2 cm handle (lpsdata.experts.EXPERT_GRIPPERS; the store records it in provenance.env.gripper);
 # expert success per pair: benchmarks/results/expert_success.json.
+#
+# The policy's budget, chosen on dev episodes (20 per kept checkpoint, the 30-demo policy of
+# training seed 0; benchmarks/results/square_bc_budget/): at Lift's 6000 steps BC solved 0/20 at
+# every checkpoint (1000-6000, curve_6000steps.json), so a plateau at zero; at 30000 steps
+#   lps train stage=policy manifest=manifests/square_sim_cpu.yaml name=square_bc_budget_30 data.target_episodes=30
+#   lps train stage=select manifest=manifests/square_sim_cpu.yaml name=square_bc_budget_30 data.target_episodes=30
+# it solved 0, 1, 0, 4, 1, 3 of 20 at 5000-30000 steps (curve.json), the train loss still falling
+# slowly. 30000 steps (about 1.3 h per policy on one core) with the best dev checkpoint is the budget;
+# BC on Square stays weak at it (0-20% on dev), which leaves a paired comparison little power.
 name: square_sim_cpu
 store: data/square_sim.zarr
 preset: small
@@ -55,13 +66,13 @@ finetune:
   log_every: 50
   ckpt_every: 250
 policy:
-  steps: 6000
+  steps: 30000  # chosen on dev episodes (header)
   batch_size: 32
   lr: 3.0e-4
   warmup_steps: 100
   ema_decay: 0.995
   log_every: 25
-  ckpt_every: 1000
+  ckpt_every: 5000
   select: best_dev
   select_episodes: 20
 value:  # the paper's budget from a plan bank, as can_sim_cpu.yaml (chosen on Can's dev episodes)
