@@ -545,7 +545,9 @@ def find_checkpoint(path: str | Path) -> Path:
             return cand.resolve()
     kept = sorted({d.name for parent in (p, p / "checkpoints", p.parent) if parent.is_dir()
                    for d in parent.iterdir() if (d / "model.safetensors").is_file()})
-    hint = f"; checkpoints there: {', '.join(kept)}" if kept else ""
+    seeds = sorted(d.name for d in p.glob("seed*") if (d / "checkpoints").is_dir()) if p.is_dir() else []
+    hint = (f"; checkpoints there: {', '.join(kept)}" if kept else
+            f"; a grid's run: one directory per training seed there ({', '.join(seeds)})" if seeds else "")
     raise LpsError(f"{p}: no checkpoint found (expected a run directory with checkpoints/last, "
                    f"a checkpoints directory or a checkpoint){hint}")
 

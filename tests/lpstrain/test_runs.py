@@ -47,6 +47,17 @@ def test_checkpoint_round_trip_restores_weights_optimizer_and_rng(tmp_path):
     assert run.done
 
 
+def test_find_checkpoint_names_a_grids_training_seeds(tmp_path):
+    """A grid's stage directory holds one run per training seed: the error names them."""
+    net = torch.nn.Linear(2, 1)
+    run = Run(tmp_path / "grid" / "policy" / "seed0")
+    run.start({"a": 1})
+    run.save(5, {"net": net}, {}, config={"a": 1})
+    assert find_checkpoint(tmp_path / "grid" / "policy" / "seed0").name == "00000005"
+    with pytest.raises(LpsError, match=r"one directory per training seed there \(seed0\)"):
+        find_checkpoint(tmp_path / "grid" / "policy")
+
+
 def test_nested_state_round_trip(tmp_path):
     state = {"a": torch.arange(3), "b": [1, 2.5, "x", None, (torch.ones(2), True)], 3: {"c": torch.zeros(1)}}
     save_state(tmp_path / "st", state)
