@@ -290,6 +290,12 @@ _HELD_LOCKS: dict[str, int] = {}
 
 
 # ---------------------------------------------------------------------------- run directory
+def checkpoint_name(step: int) -> str:
+    """The directory name of checkpoint ``step`` under ``checkpoints/`` (zero-padded, so that
+    names sort by step)."""
+    return f"{step:08d}"
+
+
 class Run:
     """A stage's run directory: config, metrics, checkpoints, resume.
 
@@ -439,8 +445,8 @@ class Run:
             return None
         check_link(self.ckpt_dir / "last")  # before anything is written
         self.ckpt_dir.mkdir(parents=True, exist_ok=True)
-        final = self.ckpt_dir / f"{step:08d}"
-        tmp = self.ckpt_dir / f".tmp-{step:08d}"
+        final = self.ckpt_dir / checkpoint_name(step)
+        tmp = self.ckpt_dir / f".tmp-{checkpoint_name(step)}"
         if tmp.exists():
             shutil.rmtree(tmp)
         (tmp / "training_state").mkdir(parents=True)
@@ -539,7 +545,7 @@ def find_checkpoint(path: str | Path) -> Path:
     p = Path(path)
     cands = [p, p / "checkpoints" / "selected", p / "checkpoints" / "last", p / "selected", p / "last"]
     if p.name.isdigit():  # a step as typed (checkpoints/6000): its directory is zero-padded
-        cands.append(p.with_name(f"{int(p.name):08d}"))
+        cands.append(p.with_name(checkpoint_name(int(p.name))))
     for cand in cands:
         if (cand / "model.safetensors").is_file():
             return cand.resolve()

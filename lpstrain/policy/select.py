@@ -35,7 +35,8 @@ from lpsdata.sim import env_settings_from_spec, make_env_from_dataset
 from lpstrain.data import target_spec
 from lpstrain.distributed import barrier, init_distributed
 from lpstrain.policy.rollout import EnvPool, job_threads, rollout_batched, rollout_policy, torch_threads
-from lpstrain.runs import cached_result, checkpoint_digest, keep_result, point_link, resolve_device, seed_everything
+from lpstrain.runs import (cached_result, checkpoint_digest, checkpoint_name, keep_result, point_link, resolve_device,
+                          seed_everything)
 from lpstrain.training import load_checkpoint, require_done
 
 DEV_SEED = 0
@@ -111,7 +112,7 @@ def rollout_checkpoints(cfg, ckpts: list[str], episodes: int, max_steps: int, ba
 def point_selected(run_dir: Path, step: int) -> Path:
     """Point ``checkpoints/selected`` at checkpoint ``step`` (atomically)."""
     ckdir = Path(run_dir) / "checkpoints"
-    target = ckdir / f"{step:08d}"
+    target = ckdir / checkpoint_name(step)
     if not (target / "model.safetensors").is_file():
         raise LpsError(f"{target}: no such checkpoint to select")
     point_link(ckdir / "selected", target.name)
