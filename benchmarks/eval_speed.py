@@ -13,7 +13,7 @@ Loops, each over the same episode seeds (episode ``i`` resets with ``episode_see
   and policy at one torch thread, half of the episodes each (``eval.workers=2``, what the grid
   runs: two (method, seed) jobs at a time);
 * ``batched_envsN``: :func:`lpstrain.policy.rollout.rollout_batched` over an
-  :class:`lpstrain.policy.rollout.EnvPool` of N simulator processes (``eval.envs=N``), for each
+  :class:`lpsdata.sim.EnvPool` of N simulator processes (``eval.envs=N``), for each
   N of ``--envs`` (``gN``: the envs in N pipeline groups, ``--groups``; 2 groups, one stepping
   while the policy plans for the other, were 0.88-0.89x of one group for BC at 2 and 4 envs:
   ``results/eval_speed_pipelining.json``, so ``lps eval`` decides for all waiting envs at once);
@@ -54,12 +54,12 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from lpsdata.sim import EVAL_HORIZON, episode_seed, make_env  # noqa: E402
+from lpsdata.sim import EVAL_HORIZON, EnvPool, episode_seed, make_env  # noqa: E402
 from lpsdata.stats import Normalizer  # noqa: E402
 from lpstrain.config import load_config  # noqa: E402
 from lpstrain.evaluate import SteeringBatchPlanner, steering_callbacks  # noqa: E402
 from lpstrain.policy.model import DiffusionPolicy  # noqa: E402
-from lpstrain.policy.rollout import BatchPlanner, EnvPool, policy_planner, rollout_batched, run_episode  # noqa: E402
+from lpstrain.policy.rollout import BatchPlanner, policy_planner, rollout_batched, run_episode  # noqa: E402
 from lpstrain.steering import Steering  # noqa: E402
 from lpstrain.value.model import RobustValue  # noqa: E402
 from lpstrain.world_model.model import WorldModel  # noqa: E402

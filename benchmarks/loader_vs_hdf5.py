@@ -23,7 +23,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from lpsdata import store as store_mod
-from lpsdata.loader import MixtureEntry, WindowDataset, collate, step_loader
+from lpsdata.loader import MixtureEntry, WindowDataset, step_loader
 from lpsdata.store import Store
 
 CAMS = ("agentview", "robot0_eye_in_hand")

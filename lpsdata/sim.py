@@ -49,9 +49,13 @@ env serves many episodes.
 
 from __future__ import annotations
 
+import functools
 import logging
+import multiprocessing as mp
 import os
-from collections.abc import Sequence
+import traceback
+from collections.abc import Callable, Sequence
+from multiprocessing.connection import wait
 from typing import Any
 
 import numpy as np
@@ -517,3 +521,144 @@ def make_env_from_dataset(
         control_freq=s["control_freq"],
         gripper=s.get("gripper"),  # absent from datasets made before it was recorded: the robot's own
     )
+
+
+# ---------------------------------------------------------------------------- simulator processes
+def serve_env(conn: Any, make: Callable[[], Any]) -> None:
+    """A simulator process: builds its env with ``make()`` and serves the parent's requests
+    ``("reset", seed) -> (obs, success)``, ``("run", actions (n, A), cameras per step) ->
+    (obs of each step executed, success, done)`` (stops after the first success or the
+    horizon), ``("make", make) -> cameras`` (its env closed and another built, in the same
+    process) and ``("close",)``. An exception goes back as ``("error", traceback)``.
+
+    This module imports neither torch nor robosuite at the top, so the spawned process loads
+    only what ``make`` needs."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+    env = None
+    try:
+        env = make()
+        conn.send(("ready", list(env.cameras)))
+        while True:
+            msg = conn.recv()
+            if msg[0] == "close":
+                break
+            if msg[0] == "reset":
+                obs = env.reset(seed=msg[1])
+                conn.send(("ok", (obs, bool(env.success()))))
+            elif msg[0] == "run":
+                out, success, done = [], False, False
+                for a, cams in zip(msg[1], msg[2]):
+                    obs, _, done, info = env.step(a, cameras=cams)
+                    out.append(obs)
+                    success = bool(info.get("success", env.success()))
+                    if success or done:
+                        break
+                conn.send(("ok", (out, success, done)))
+            elif msg[0] == "make":
+                env.close()
+                env = None
+                env = msg[1]()
+                conn.send(("ready", list(env.cameras)))
+            else:
+                raise ValueError(f"unknown request {msg[0]!r}")
+    except (EOFError, KeyboardInterrupt):
+        pass
+    except BaseException:
+        conn.send(("error", traceback.format_exc()))
+    finally:
+        if env is not None:
+            env.close()
+        conn.close()
+
+
+def _same_make(a: Callable[[], Any], b: Callable[[], Any]) -> bool:
+    """Whether two env builders build the same env: the same callable, or ``functools.partial``
+    objects of the same function with equal arguments."""
+    if a is b:
+        return True
+    if isinstance(a, functools.partial) and isinstance(b, functools.partial):
+        try:
+            return a.func is b.func and a.args == b.args and a.keywords == b.keywords
+        except Exception:  # arguments without a usable ==
+            return False
+    return False
+
+
+class EnvPool:
+    """``n`` simulator processes (spawned), each with its own env built by ``make()`` (a
+    picklable callable, e.g. a ``functools.partial`` of :func:`make_env_from_dataset`). The
+    parent sends requests to env ``i`` and waits for the replies of several at once, so the
+    envs step side by side while it works. :meth:`rebuild` gives the same processes other envs
+    (a process start and its imports cost several seconds of CPU each; an env in a warm process
+    about one)."""
+
+    def __init__(self, make: Callable[[], Any], n: int):
+        if n < 1:
+            raise LpsError(f"an env pool needs at least one env, got {n}")
+        ctx = mp.get_context("spawn")
+        self.conns, self.procs = [], []
+        self.make = make
+        try:
+            for _ in range(n):
+                parent, child = ctx.Pipe()
+                proc = ctx.Process(target=serve_env, args=(child, make), daemon=True)
+                proc.start()
+                child.close()
+                self.conns.append(parent)
+                self.procs.append(proc)
+            cams = [self._reply(i) for i in range(n)]
+        except BaseException:
+            self.close()
+            raise
+        self.cameras: list[str] = cams[0]
+
+    def __len__(self) -> int:
+        return len(self.conns)
+
+    def rebuild(self, make: Callable[[], Any]) -> None:
+        """Every process's env replaced by ``make()`` (nothing done when ``make`` builds the
+        env they have): the same envs as a new pool of ``make`` would have."""
+        if _same_make(make, self.make):
+            return
+        for i in range(len(self)):
+            self.send(i, "make", make)
+        cams = [self._reply(i) for i in range(len(self))]
+        self.make, self.cameras = make, cams[0]
+
+    def send(self, i: int, *request: Any) -> None:
+        self.conns[i].send(request)
+
+    def _reply(self, i: int) -> Any:
+        try:
+            kind, payload = self.conns[i].recv()
+        except EOFError:
+            raise LpsError(f"simulator process {i} died (exit code {self.procs[i].exitcode})") from None
+        if kind == "error":
+            raise LpsError(f"simulator process {i} failed:\n{payload}")
+        return payload
+
+    def replies(self, waiting: Sequence[int]) -> list[tuple[int, Any]]:
+        """Block until at least one of the envs ``waiting`` replied; ``(i, reply)`` of each that did."""
+        ready = wait([self.conns[i] for i in waiting])
+        return [(i, self._reply(i)) for i in waiting if self.conns[i] in ready]
+
+    def close(self) -> None:
+        for conn in self.conns:
+            try:
+                conn.send(("close",))
+            except (OSError, ValueError):
+                pass
+        for proc in self.procs:
+            proc.join(timeout=10)
+            if proc.is_alive():
+                proc.terminate()
+                proc.join()
+        for conn in self.conns:
+            conn.close()
+        self.conns, self.procs = [], []
+
+    def __enter__(self) -> EnvPool:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()

@@ -31,11 +31,14 @@ baseline's rollouts: steering methods only swap in their planner and observer. W
 (:func:`lpstrain.policy.rollout.rollout_batched`), each decision batched over the envs that
 wait for one (steering: :meth:`lpstrain.steering.Steering.plan_many`); every episode keeps its
 seed, noise stream and history, so results (and ``per_seed`` reuse) do not depend on N.
-``eval.workers`` runs that many jobs at a time, each with its own envs.
+``eval.workers`` runs that many jobs at a time, each with its own envs; one at a time, the jobs
+share one set of simulator processes, each job's envs rebuilt in them
+(:meth:`lpsdata.sim.EnvPool.rebuild`), not started again.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from pathlib import Path
 from typing import Any
@@ -44,9 +47,9 @@ import numpy as np
 import torch
 
 from lpsdata.errors import LpsError
-from lpsdata.sim import EVAL_HORIZON, env_settings_from_spec, make_env_from_dataset
+from lpsdata.sim import EVAL_HORIZON, EnvPool, env_settings_from_spec, make_env_from_dataset
 from lpstrain.data import target_spec
-from lpstrain.policy.rollout import BatchPlanner, EnvPool, job_threads, rollout_batched, rollout_policy, torch_threads
+from lpstrain.policy.rollout import BatchPlanner, job_threads, rollout_batched, rollout_policy, torch_threads
 from lpstrain.report import write_results
 from lpstrain.runs import cached_result, checkpoint_digest, find_checkpoint, keep_result, resolve_device, seed_everything
 from lpstrain.significance import steps_to_success
@@ -181,16 +184,34 @@ def job_key(cfg, method: str, checkpoints: dict[str, Path]) -> dict[str, Any]:
 
 
 def run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int | None = None,
-            threads: int | None = None) -> dict[str, Any]:
+            threads: int | None = None, pools: dict[int, EnvPool] | None = None) -> dict[str, Any]:
     """The episodes of one method at one evaluation seed: in a simulator of its own, or with
     ``eval.envs`` > 1 in that many simulator processes with the policy (and the steering
     planner) batched across them in this process (the same episodes and results). ``threads``:
-    the torch threads of this process while the job runs."""
+    the torch threads of this process while the job runs. ``pools``: simulator processes kept
+    from job to job (``{size: pool}``, filled here, closed by the caller), rebuilt with this
+    job's envs instead of started again."""
     with torch_threads(threads):
-        return _run_job(cfg, method, seed, video_dir, position)
+        return _run_job(cfg, method, seed, video_dir, position, pools)
 
 
-def _run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int | None) -> dict[str, Any]:
+@contextlib.contextmanager
+def _job_pool(make, n: int, pools: dict[int, EnvPool] | None):
+    """The ``n`` simulator processes of one job, their envs built by ``make``: a pool of its own,
+    or the one of size ``n`` in ``pools`` (started here the first time)."""
+    if pools is None:
+        with EnvPool(make, n) as pool:
+            yield pool
+        return
+    if n in pools:
+        pools[n].rebuild(make)
+    else:
+        pools[n] = EnvPool(make, n)
+    yield pools[n]
+
+
+def _run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int | None,
+             pools: dict[int, EnvPool] | None = None) -> dict[str, Any]:
     ec = cfg.eval
     device = resolve_device(cfg.device)
     policy = load_checkpoint(require_done(cfg, "policy"), "policy", device).model
@@ -204,7 +225,7 @@ def _run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int 
     make = functools.partial(make_env_from_dataset, target_spec(cfg), seed=base, cameras=cams, horizon=ec.max_steps)
     envs = min(ec.envs, ec.episodes)
     if envs > 1:
-        with EnvPool(make, envs) as pool:
+        with _job_pool(make, envs, pools) as pool:
             seed_everything(seed)
             planner = None if method == "bc" else SteeringBatchPlanner(load_steering(method, cfg, policy, device))
             return rollout_batched(policy, pool, ec.episodes, seed=base, max_steps=ec.max_steps, video_dir=video_dir,
@@ -269,8 +290,13 @@ def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> di
     workers = min(ec.workers, len(todo))
     threads = job_threads(workers)  # jobs side by side split the cores
     if workers <= 1:
-        for method, seed, key in todo:
-            keep(method, seed, key, run_job(cfg, method, seed, video_dir(method, seed), threads=threads))
+        pools: dict[int, EnvPool] = {}  # one set of simulator processes for the jobs in turn
+        try:
+            for method, seed, key in todo:
+                keep(method, seed, key, run_job(cfg, method, seed, video_dir(method, seed), threads=threads, pools=pools))
+        finally:
+            for pool in pools.values():
+                pool.close()
     else:
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
             futures = {pool.submit(run_job, cfg, method, seed, video_dir(method, seed), i % workers, threads): (method, seed, key)

@@ -210,7 +210,7 @@ def collect_robosuite(
             if workers > 1 and stored < episodes:
                 env.close()  # the spec is taken; the workers build their own
                 env = None
-                attempts = _attempts_in_processes(indices, workers, env_kw)
+                attempts = _attempts_in_processes(indices, workers, env_kw, lambda: episodes - stored)
             else:
                 attempts = (_attempt(env, seed, i) for i in indices)
             try:
@@ -264,10 +264,12 @@ def _worker_attempt(i: int) -> tuple[bool, Episode]:
     return _attempt(_WORKER["env"], _WORKER["seed"], i)
 
 
-def _attempts_in_processes(indices: Sequence[int], workers: int, env_kw: dict[str, Any]) -> Iterator[tuple[bool, Episode]]:
+def _attempts_in_processes(indices: Sequence[int], workers: int, env_kw: dict[str, Any],
+                           wanted: Callable[[], int]) -> Iterator[tuple[bool, Episode]]:
     """:func:`_attempt` over ``indices`` in ``workers`` spawned simulator processes, results in
-    index order; at most ``2 * workers`` episodes in flight, the rest cancelled when the caller
-    stops reading."""
+    index order; at most ``2 * workers`` episodes in flight and never more than ``wanted()``
+    (the episodes still to store, read as each result is taken), so that no episode runs past
+    the last one needed; the rest cancelled when the caller stops reading."""
     import multiprocessing as mp  # noqa: PLC0415
     from concurrent.futures import ProcessPoolExecutor  # noqa: PLC0415
     from concurrent.futures.process import BrokenProcessPool  # noqa: PLC0415
@@ -275,11 +277,16 @@ def _attempts_in_processes(indices: Sequence[int], workers: int, env_kw: dict[st
     pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init, initargs=(env_kw,))
     pending: deque = deque()
     todo = iter(indices)
-    try:
-        for i in todo:
+
+    def submit() -> None:
+        while len(pending) < min(2 * workers, wanted()):
+            i = next(todo, None)
+            if i is None:
+                return
             pending.append(pool.submit(_worker_attempt, i))
-            if len(pending) >= 2 * workers:
-                break
+
+    try:
+        submit()
         while pending:
             try:
                 result = pending.popleft().result()
@@ -289,9 +296,7 @@ def _attempts_in_processes(indices: Sequence[int], workers: int, env_kw: dict[st
                     "with workers > 1 must start from an `if __name__ == \"__main__\":` block (processes are spawned)"
                 ) from None
             yield result
-            nxt = next(todo, None)
-            if nxt is not None:
-                pending.append(pool.submit(_worker_attempt, nxt))
+            submit()
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 

@@ -20,12 +20,9 @@ from __future__ import annotations
 
 import contextlib
 import json
-import multiprocessing as mp
 import os
-import traceback
 from collections import deque
 from collections.abc import Callable, Sequence
-from multiprocessing.connection import wait
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -34,7 +31,7 @@ import torch
 from tqdm import tqdm
 
 from lpsdata.errors import LpsError
-from lpsdata.sim import episode_seed, make_env
+from lpsdata.sim import EnvPool, episode_seed, make_env
 from lpsdata.viz import caption_frame, write_video
 from lpstrain.training import load_checkpoint
 
@@ -264,45 +261,6 @@ def rollout_run(
 
 
 # ---------------------------------------------------------------------------- batched episodes
-def _sim_worker(conn, make: Callable[[], Any]) -> None:
-    """A simulator process: builds its env with ``make()`` and serves the parent's requests
-    ``("reset", seed) -> (obs, success)``, ``("run", actions (n, A), cameras per step) ->
-    (obs of each step executed, success, done)`` (stops after the first success or the
-    horizon) and ``("close",)``. An exception goes back as ``("error", traceback)``."""
-    os.environ["OMP_NUM_THREADS"] = "1"
-    torch.set_num_threads(1)
-    env = None
-    try:
-        env = make()
-        conn.send(("ready", list(env.cameras)))
-        while True:
-            msg = conn.recv()
-            if msg[0] == "close":
-                break
-            if msg[0] == "reset":
-                obs = env.reset(seed=msg[1])
-                conn.send(("ok", (obs, bool(env.success()))))
-            elif msg[0] == "run":
-                out, success, done = [], False, False
-                for a, cams in zip(msg[1], msg[2]):
-                    obs, _, done, info = env.step(a, cameras=cams)
-                    out.append(obs)
-                    success = bool(info.get("success", env.success()))
-                    if success or done:
-                        break
-                conn.send(("ok", (out, success, done)))
-            else:
-                raise ValueError(f"unknown request {msg[0]!r}")
-    except (EOFError, KeyboardInterrupt):
-        pass
-    except BaseException:
-        conn.send(("error", traceback.format_exc()))
-    finally:
-        if env is not None:
-            env.close()
-        conn.close()
-
-
 def job_threads(workers: int) -> int | None:
     """Torch threads of each of ``workers`` processes that run evaluation jobs side by side: the
     cores split between the jobs, never more than this process has (``OMP_NUM_THREADS`` or
@@ -328,73 +286,6 @@ def torch_threads(n: int | None):
         yield
     finally:
         torch.set_num_threads(before)
-
-
-class EnvPool:
-    """``n`` simulator processes (spawned, one thread each), each with its own env built by
-    ``make()`` (a picklable callable, e.g. a ``functools.partial`` of
-    :func:`lpsdata.sim.make_env_from_dataset`). The parent sends requests to env ``i`` and
-    waits for the replies of several at once, so the envs step side by side while it works."""
-
-    def __init__(self, make: Callable[[], Any], n: int):
-        if n < 1:
-            raise LpsError(f"an env pool needs at least one env, got {n}")
-        ctx = mp.get_context("spawn")
-        self.conns, self.procs = [], []
-        try:
-            for _ in range(n):
-                parent, child = ctx.Pipe()
-                proc = ctx.Process(target=_sim_worker, args=(child, make), daemon=True)
-                proc.start()
-                child.close()
-                self.conns.append(parent)
-                self.procs.append(proc)
-            cams = [self._reply(i) for i in range(n)]
-        except BaseException:
-            self.close()
-            raise
-        self.cameras: list[str] = cams[0]
-
-    def __len__(self) -> int:
-        return len(self.conns)
-
-    def send(self, i: int, *request: Any) -> None:
-        self.conns[i].send(request)
-
-    def _reply(self, i: int) -> Any:
-        try:
-            kind, payload = self.conns[i].recv()
-        except EOFError:
-            raise LpsError(f"simulator process {i} died (exit code {self.procs[i].exitcode})") from None
-        if kind == "error":
-            raise LpsError(f"simulator process {i} failed:\n{payload}")
-        return payload
-
-    def replies(self, waiting: Sequence[int]) -> list[tuple[int, Any]]:
-        """Block until at least one of the envs ``waiting`` replied; ``(i, reply)`` of each that did."""
-        ready = wait([self.conns[i] for i in waiting])
-        return [(i, self._reply(i)) for i in waiting if self.conns[i] in ready]
-
-    def close(self) -> None:
-        for conn in self.conns:
-            try:
-                conn.send(("close",))
-            except (OSError, ValueError):
-                pass
-        for proc in self.procs:
-            proc.join(timeout=10)
-            if proc.is_alive():
-                proc.terminate()
-                proc.join()
-        for conn in self.conns:
-            conn.close()
-        self.conns, self.procs = [], []
-
-    def __enter__(self) -> EnvPool:
-        return self
-
-    def __exit__(self, *exc: Any) -> None:
-        self.close()
 
 
 class BatchPlanner:

@@ -31,10 +31,10 @@ import numpy as np
 import torch
 
 from lpsdata.errors import LpsError
-from lpsdata.sim import env_settings_from_spec, make_env_from_dataset
+from lpsdata.sim import EnvPool, env_settings_from_spec, make_env_from_dataset
 from lpstrain.data import target_spec
 from lpstrain.distributed import barrier, init_distributed
-from lpstrain.policy.rollout import EnvPool, job_threads, rollout_batched, rollout_policy, torch_threads
+from lpstrain.policy.rollout import job_threads, rollout_batched, rollout_policy, torch_threads
 from lpstrain.runs import (cached_result, checkpoint_digest, checkpoint_name, keep_result, point_link, resolve_device,
                           seed_everything)
 from lpstrain.training import load_checkpoint, require_done

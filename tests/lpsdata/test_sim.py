@@ -209,16 +209,22 @@ def test_collect_is_deterministic_and_resumes(tmp_path, collected):
     assert again["attempted"] == 0 and again["stored"] == 2
 
 
-def test_collect_in_processes_stores_the_same_episodes(tmp_path, collected):
+def test_collect_in_processes_stores_the_same_episodes(tmp_path, collected, monkeypatch):
     """Two simulator processes: the same episodes in the same order as one process, frame for
-    frame; the episodes still in flight when enough are stored are dropped, not stored."""
+    frame; no episode starts beyond those still to store (here every one succeeds: 2 of 2)."""
+    from concurrent.futures import ProcessPoolExecutor
+
     from lpsdata.sources.robosuite import collect_robosuite
 
     full, _ = collected
     a = tmp_path / "a.zarr"
+    submitted = []
+    submit = ProcessPoolExecutor.submit
+    monkeypatch.setattr(ProcessPoolExecutor, "submit", lambda self, fn, *args: submitted.append(args) or submit(self, fn, *args))
     r = collect_robosuite(a, task="Lift", robot="Panda", cameras=CAMS, image_size=32, seed=3, episodes=2,
                           progress=False, workers=2)
     assert r["stored"] == 2 and r["attempted"] == 2
+    assert submitted == [(0,), (1,)]  # before, 2 per process were in flight: 4 episodes for 2
     with Store.open(a) as sa, Store.open(full) as sb:
         assert sa["Lift_Panda"].num_episodes == 2
         for i in range(2):

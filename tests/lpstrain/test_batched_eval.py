@@ -11,12 +11,12 @@ import pytest
 import torch
 
 from lpsdata.errors import LpsError
-from lpsdata.sim import make_env
+from lpsdata.sim import EnvPool, make_env
 from lpsdata.stats import Normalizer
 from lpstrain.config import load_config
 from lpstrain.evaluate import SteeringBatchPlanner, steering_callbacks
 from lpstrain.policy.model import DiffusionPolicy
-from lpstrain.policy.rollout import BatchPlanner, EnvPool, policy_planner, rollout_batched, rollout_policy
+from lpstrain.policy.rollout import BatchPlanner, policy_planner, rollout_batched, rollout_policy
 from lpstrain.steering import Steering
 from lpstrain.world_model.config import PRESETS, WorldModelConfig
 from lpstrain.world_model.model import WorldModel
@@ -187,6 +187,31 @@ def test_steering_plan_many_is_plan_per_episode(env):
         np.testing.assert_allclose(a.scores, b.scores, atol=1e-5)
         np.testing.assert_allclose(a.plans, b.plans, atol=1e-5)
     assert not np.allclose(many[0].plans, many[1].plans)
+
+
+def test_a_rebuilt_pool_has_the_envs_of_a_new_one(env):
+    """EnvPool.rebuild: the same processes with other envs (another scene seed, other cameras)
+    reset to what a pool started with those envs resets to; rebuilt back, they run the
+    sequential loop's episodes; an equal builder keeps the envs they have."""
+    other = functools.partial(make_env, "Panda", "Lift", cameras=("agentview",), image_size=32, seed=5, horizon=MAX_STEPS)
+    with EnvPool(MAKE, 2) as pool:
+        pids = [p.pid for p in pool.procs]
+        pool.rebuild(functools.partial(make_env, "Panda", "Lift", cameras=CAMS, image_size=32, seed=0, horizon=MAX_STEPS))
+        assert pool.make is MAKE  # equal to the builder it has: nothing rebuilt
+        pool.rebuild(other)
+        assert pool.cameras == ["agentview"] and pool.make is other
+        assert [p.pid for p in pool.procs] == pids
+        pool.send(1, "reset", 11)
+        ((_, (rebuilt, _)),) = pool.replies([1])
+        with EnvPool(other, 1) as fresh:
+            fresh.send(0, "reset", 11)
+            ((_, (new, _)),) = fresh.replies([0])
+        assert rebuilt.keys() == new.keys() == {"image_agentview", "proprio"}
+        for k in new:
+            np.testing.assert_array_equal(rebuilt[k], new[k])
+        pool.rebuild(MAKE)
+        policy = tiny_policy(env.proprio_dim)
+        assert_same_episodes(sequential(env, policy), batched(pool, policy))
 
 
 def test_a_failing_simulator_process_is_an_error_naming_it():

@@ -167,7 +167,7 @@ def test_eval_reuses_finished_seeds_and_workers_give_the_same_results(tmp_path, 
     # finished jobs are reused: nothing runs again, and only a new seed runs
     ran = []
 
-    def fake_job(cfg, method, seed, video_dir, position=None, threads=None):
+    def fake_job(cfg, method, seed, video_dir, position=None, threads=None, pools=None):
         ran.append((method, seed))
         return {"success_rate": 1.0, "successes": [True], "lengths": [3], "seeds": [0], "episodes": 1}
 
@@ -210,7 +210,7 @@ def test_eval_reuses_finished_seeds_and_workers_give_the_same_results(tmp_path, 
     assert kept["sources"]["checkpoints"]["policy"] == str(weights.parent)
 
 
-def test_eval_in_several_simulator_processes_gives_the_same_results(tmp_path, quickstart):
+def test_eval_in_several_simulator_processes_gives_the_same_results(tmp_path, quickstart, monkeypatch):
     """eval.envs=2: the same per-episode results, videos and per_seed cache as eval.envs=1 (the
     cache is reused across the two: its key does not depend on eval.envs)."""
     import lpstrain.evaluate as ev
@@ -221,8 +221,19 @@ def test_eval_in_several_simulator_processes_gives_the_same_results(tmp_path, qu
                                             "eval.episodes=2", "eval.videos=2", "eval.envs=1"])
     one = ev.evaluate(cfg, tmp_path / "one")
     cfg.eval.envs = 2
+    started = []
+
+    class CountedPool(ev.EnvPool):
+        def __init__(self, make, n):
+            started.append(n)
+            super().__init__(make, n)
+
+    monkeypatch.setattr(ev, "EnvPool", CountedPool)
     two = ev.evaluate(cfg, tmp_path / "two")
     assert one["methods"] == two["methods"]
+    # the jobs (bc and lps at each seed: other scenes, other cameras) ran in turn in one set of
+    # simulator processes, rebuilt for each
+    assert started == [2] and len(two["methods"]) * len(cfg.eval.seeds) > 1
     for m in ("bc", "lps"):
         assert two["methods"][m]["per_seed"]["0"]["episodes"] == 2
         assert (sorted(p.name.split("_")[1] for p in (tmp_path / "two" / "videos" / f"{m}_seed0").iterdir())
