@@ -157,14 +157,14 @@ def quickstart(
 ) -> None:
     """The whole chain on a small embedded default: collect multi-robot Lift demos in robosuite,
     compute flow, train all stages, evaluate BC vs LPS on 30 paired dev episodes, print the table.
-    About 8-11 minutes on 2 idle CPU cores with native bfloat16 (AVX512-BF16), about twice that
-    on cores without; re-running resumes."""
+    About 10-17 minutes on 2 idle CPU cores, with or without native bfloat16; re-running
+    resumes."""
     from lpstrain.quickstart import run_quickstart  # not at the top: torch, start-up time
 
     reject_dashed(args or [], "quickstart")
     typer.echo("lps quickstart: collect demos, flow, pretrain, policy, finetune, value, evaluation.")
-    typer.echo("This takes about 8-11 minutes on 2 idle CPU cores with native bfloat16 (AVX512-BF16), about twice that on "
-               "cores without (more on a busy machine, less with a GPU). Re-running resumes.")
+    typer.echo("This takes about 10-17 minutes on 2 idle CPU cores (more on a busy machine, less with a GPU). "
+               "Re-running resumes.")
     run_quickstart(out, list(args or []), log=typer.echo)
 
 
