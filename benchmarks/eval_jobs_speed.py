@@ -34,7 +34,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from quickstart_speed import parse_bars  # noqa: E402
-from speedup import unpack  # noqa: E402
+from speedup import revisions, unpack  # noqa: E402
 
 
 def probe(manifest: str, overrides: list[str]) -> dict:
@@ -82,14 +82,10 @@ def main() -> None:
         return
     if not args.baseline_rev:
         ap.error("--baseline-rev is required")
-    rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", args.baseline_rev], check=True, capture_output=True,
-                         text=True).stdout.strip()
-    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "lpsdata", "lpstrain"],
-                           capture_output=True, text=True).stdout.strip()
+    rev, head, dirty = revisions(args.baseline_rev)
     sides = {"baseline": unpack(rev), "current": ROOT}
     results = {"benchmark": "eval_jobs_speed", "command": " ".join(["python", "benchmarks/eval_jobs_speed.py", *sys.argv[1:]]),
-               "baseline_rev": rev, "current_rev": head, "current_uncommitted_changes": bool(dirty),
+               "baseline_rev": rev, "current_rev": head, "current_uncommitted_changes": dirty,
                "machine": platform.machine(), "cpu_count": os.cpu_count(), "load_average_start": list(os.getloadavg()),
                "runs": {k: [] for k in sides}}
     for r in range(args.rounds):

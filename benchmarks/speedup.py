@@ -198,6 +198,16 @@ def unpack(rev: str) -> Path:
     return out
 
 
+def revisions(baseline_rev: str) -> tuple[str, str, bool]:
+    """The full hashes of ``baseline_rev`` and of HEAD, and whether this tree's ``lpsdata`` /
+    ``lpstrain`` have uncommitted changes (then the current side is not HEAD)."""
+    def git(*cmd: str, check: bool = True) -> str:
+        return subprocess.run(["git", "-C", str(ROOT), *cmd], check=check, capture_output=True, text=True).stdout.strip()
+
+    return git("rev-parse", baseline_rev), git("rev-parse", "HEAD", check=False), bool(
+        git("status", "--porcelain", "lpsdata", "lpstrain", check=False))
+
+
 def run_probe(tree: Path, stage: str, args) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS=str(args.threads))
     cmd = [sys.executable, str(Path(__file__).resolve()), "--probe", stage, "--steps", str(args.steps),
@@ -234,13 +244,9 @@ def main() -> None:
     if args.probe:
         print(json.dumps(probe(args.probe, args.steps, args.batch, args.threads, not args.no_amp)))
         return
-    rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", args.baseline_rev], check=True, capture_output=True,
-                         text=True).stdout.strip()
+    rev, head, dirty = revisions(args.baseline_rev)
     sides = {"baseline": unpack(rev), "current": ROOT}
-    dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain", "lpsdata", "lpstrain"],
-                           capture_output=True, text=True).stdout.strip()
-    head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    results = {"baseline_rev": rev, "current_rev": head, "current_uncommitted_changes": bool(dirty),
+    results = {"baseline_rev": rev, "current_rev": head, "current_uncommitted_changes": dirty,
                "threads": args.threads, "steps_per_probe": args.steps, "rounds": args.rounds,
                "amp": not args.no_amp, "cpu_bf16": _this_tree_cpu_bf16(),
                "machine": platform.machine(), "load_average_start": list(os.getloadavg()), "stages": {}}
