@@ -631,7 +631,7 @@ def compute_flow(
             for ds, cam in targets
             if (ds.name, cam) in pending
         }
-        bar = tqdm(total=total, unit="frame", desc=f"flow {method}", disable=not progress, smoothing=0.1)
+        bar = tqdm(total=total, unit="frame", desc=f"flow {method}", disable=not progress or not tasks, smoothing=0.1)
         try:
             for j, prepared in _run(tasks, method, params or {}, dtype, workers):
                 t = tasks[j]

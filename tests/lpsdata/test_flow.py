@@ -156,7 +156,7 @@ def _flow_arrays(path: Path) -> dict[str, np.ndarray]:
         return {f"{ds.name}/{k}": ds.read(k) for ds in s.datasets() for k in ds.keys if k.startswith("flow_")}
 
 
-def test_compute_writes_flow_records_settings_and_skips_done(tmp_path):
+def test_compute_writes_flow_records_settings_and_skips_done(tmp_path, capsys):
     spec = make_spec("ds", cameras=("agentview", "wrist"), image_size=24)
     path = make_store(tmp_path / "s.zarr", {"ds": (spec, [7, 5, 9])})
     reps = compute_flow(path, progress=False)
@@ -177,6 +177,9 @@ def test_compute_writes_flow_records_settings_and_skips_done(tmp_path):
             assert abs(np.median(f[:-1, 6:-6, 6:-6, 0]) + 1.0) < 0.15
     again = compute_flow(path, progress=False)
     assert all(r.episodes_computed == 0 and r.episodes_skipped == 3 for r in again)
+    capsys.readouterr()
+    compute_flow(path, progress=True)  # nothing to compute: no empty progress bar
+    assert "flow dis-medium" not in capsys.readouterr().err
     # whole flow is only read: it does not take the dataset's lock, which another experiment
     # checking the same store may hold at that moment
     with Store.open(path, "a") as other:
