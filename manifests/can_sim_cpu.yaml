@@ -1,13 +1,25 @@
 # The grid of manifests/can_sim.yaml (BC / LPS* / LPS-sim* at 30 and 50 Panda demos) at the
 # budget of manifests/lift_sim_cpu.yaml (two CPU cores), under the same protocol: the same
 # model sizes, steps, training seeds, dev selection and paired test episodes, at
-# PickPlaceCan's robomimic horizon (lpsdata.sim.EVAL_HORIZON). Same store as can_sim.yaml.
+# PickPlaceCan's robomimic horizon (lpsdata.sim.EVAL_HORIZON), with the policy's steps chosen for
+# this task on dev episodes (below). Same store as can_sim.yaml.
 #
-#   lps experiment manifests/can_sim_cpu.yaml
+#   lps experiment manifests/can_sim_cpu.yaml --jobs 2
 #
-# Cost: lift_sim_cpu.yaml's estimate, with longer episodes: the scripted demos are ~3x as long
-# as Lift's (benchmarks/results/expert_success.json), and a failed rollout runs the whole
-# horizon.
+# Cost, one core per job (steps timed on the AMD EPYC with AVX512-BF16): the store about 1.5-2 h;
+# 6 policies of 30000 steps at ~0.18 s about 9 h, their dev curves (6 checkpoints x 20 episodes)
+# about 1 h; world models about 2 h; values about 2 h; the test episodes about 2 h (a failed
+# rollout runs the whole 400-step horizon). About 16 h of one core after the store.
+#
+# The policy's budget, chosen on dev episodes (20 per kept checkpoint, the 30-demo policy of
+# training seed 0; benchmarks/results/can_bc_budget/): at Lift's 6000 steps the dev curves were
+# still rising at their end (seed 0: 0, 5, 20, 50, 50, 55% at 1000-6000, curve_6000steps.json;
+# seed 1: 0, 0, 10, 35, 40, 50%, curve_6000steps_seed1.json); at 30000 steps
+#   lps train stage=policy manifest=manifests/can_sim_cpu.yaml name=can_bc_budget_30 data.target_episodes=30
+#   lps train stage=select manifest=manifests/can_sim_cpu.yaml name=can_bc_budget_30 data.target_episodes=30
+# it solved 5, 11, 11, 12, 10, 10 of 20 at 5000-30000 steps (curve.json): a plateau at 50-60%
+# from 10000 steps on, while the train loss kept falling. 30000 steps with the best dev checkpoint
+# is the budget (the plateau inside every seed's own curve).
 #
 # The value trains at the paper's budget, 20000 steps of 64 windows, from a bank of 8 policy
 # plans per window (value.plan_bank; ~13 min on one core). Chosen on dev episodes
@@ -61,13 +73,13 @@ finetune:
   log_every: 50
   ckpt_every: 250
 policy:
-  steps: 6000
+  steps: 30000  # chosen on dev episodes (header)
   batch_size: 32
   lr: 3.0e-4
   warmup_steps: 100
   ema_decay: 0.995
   log_every: 25
-  ckpt_every: 1000
+  ckpt_every: 5000
   select: best_dev
   select_episodes: 20
 value:

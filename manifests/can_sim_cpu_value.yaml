@@ -13,10 +13,11 @@
 #
 #   lps experiment manifests/can_sim_cpu_value.yaml
 #
-# Reuses the 30-demo runs of `lps experiment manifests/can_sim_cpu.yaml` (the policy, the
-# pretraining, the finetuned world model and the value of training seed 0); its evaluations go
-# to runs/can_sim_cpu_value/eval/ and runs/can_sim_cpu_30_value500/eval/ (dev), never to the
-# grid's test evaluations. Cost on one core: the bank ~8 min (6393 windows x 8 plans), its
+# Reuses the 30-demo runs of `lps experiment manifests/can_sim_cpu.yaml` of training seed 0 from
+# before its policy budget was chosen (the grid's policies now train 30000 steps): the 6000-step
+# policy and its value in runs/can_sim_cpu_30_steps6000/, the pretraining and the finetuned world
+# model the grid still uses. Its evaluations go to runs/can_sim_cpu_value/eval/ and
+# runs/can_sim_cpu_30_value500/eval/ (dev), never to the grid's test evaluations. Cost on one core: the bank ~8 min (6393 windows x 8 plans), its
 # 20000 steps ~5 min, the 500-step value ~4 min; dev evaluations ~10 min (BC) and 15-25 min per
 # LPS row (its failed episodes run the whole 400 steps).
 name: can_sim_cpu_value
@@ -99,13 +100,13 @@ store_recipe:
   stats: true
 grid:
   - label: "30 demos"
-    set: ["name=can_sim_cpu_30", "data.target_episodes=30", "stage_dirs.pretrain=runs/can_sim_cpu/pretrain",
-          "stage_dirs.eval=runs/can_sim_cpu_value/eval"]
+    set: ["name=can_sim_cpu_30_steps6000", "data.target_episodes=30", "stage_dirs.pretrain=runs/can_sim_cpu/pretrain",
+          "stage_dirs.finetune=runs/can_sim_cpu_30/finetune", "stage_dirs.eval=runs/can_sim_cpu_value/eval"]
     methods: [bc, lps]
     names: {lps: "LPS-sim*, value 20000 x 64 (bank of 8 plans)"}
   - label: "30 demos"
     set: ["name=can_sim_cpu_30_value500", "data.target_episodes=30", "stage_dirs.pretrain=runs/can_sim_cpu/pretrain",
-          "stage_dirs.policy=runs/can_sim_cpu_30/policy", "stage_dirs.finetune=runs/can_sim_cpu_30/finetune",
+          "stage_dirs.policy=runs/can_sim_cpu_30_steps6000/policy", "stage_dirs.finetune=runs/can_sim_cpu_30/finetune",
           "value.plan_bank=0", "value.steps=500", "value.batch_size=16", "value.ckpt_every=250", "value.log_every=50"]
     methods: [lps]
     names: {lps: "LPS-sim*, value 500 x 16 (fresh plans)"}

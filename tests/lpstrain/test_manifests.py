@@ -155,27 +155,34 @@ def test_every_shared_run_directory_means_one_run_across_all_manifests():
 
 def test_the_can_value_grid_steers_the_can_table_runs_on_dev_episodes_only():
     """can_sim_cpu_value.yaml decided the value's budget on dev episodes: each row steers the
-    policy and world model of can_sim_cpu.yaml's 30-demo row, its first row reuses that row's
-    value (the paper's budget from a plan bank), the second has the 500-step value the grid
-    first trained, and no evaluation lands in the table's."""
+    pretraining and world model of can_sim_cpu.yaml's 30-demo row and the 6000-step policy that
+    row trained before its policy budget was chosen (moved to runs/can_sim_cpu_30_steps6000/);
+    its first row has that policy's value (the paper's budget from a plan bank), the second the
+    500-step value the grid first trained, and no run or evaluation lands in the table's."""
     root = MANIFESTS[0].parent
     table = load_config(root / "can_sim_cpu.yaml")
     row30 = next(load_config(root / "can_sim_cpu.yaml", v.set) for v in table.grid
                  if "data.target_episodes=30" in v.set and "finetune.from_pretrained=false" not in v.set)
-    table_evals = {str(load_config(root / "can_sim_cpu.yaml", v.set).run_dir("eval")) for v in table.grid}
+    table_runs = {str(load_config(root / "can_sim_cpu.yaml", v.set).run_dir(s)) for v in table.grid
+                  for s in ("policy", "value", "eval")}
     grid = load_config(root / "can_sim_cpu_value.yaml")
     assert set(grid.train_seeds) <= set(table.train_seeds)
     rows = [load_config(root / "can_sim_cpu_value.yaml", v.set) for v in grid.grid]
     for cfg in rows:
-        assert cfg.eval.split == "dev" and str(cfg.run_dir("eval")) not in table_evals
-        assert all(cfg.run_dir(s) == row30.run_dir(s) for s in ("pretrain", "policy", "finetune"))
-        assert (cfg.store, cfg.data, cfg.world_model, cfg.pretrain, cfg.finetune, cfg.policy) == (
-            row30.store, row30.data, row30.world_model, row30.pretrain, row30.finetune, row30.policy)
+        assert cfg.eval.split == "dev"
+        assert not {str(cfg.run_dir(s)) for s in ("policy", "value", "eval")} & table_runs
+        assert all(cfg.run_dir(s) == row30.run_dir(s) for s in ("pretrain", "finetune"))
+        assert cfg.run_dir("policy") == Path("runs/can_sim_cpu_30_steps6000/policy")
+        assert (cfg.store, cfg.data, cfg.world_model, cfg.pretrain, cfg.finetune) == (
+            row30.store, row30.data, row30.world_model, row30.pretrain, row30.finetune)
+        assert (cfg.policy.steps, cfg.policy.ckpt_every, row30.policy.steps) == (6000, 1000, 30000)
+        assert {k: v for k, v in vars(cfg.policy).items() if k not in ("steps", "ckpt_every")} == {
+            k: v for k, v in vars(row30.policy).items() if k not in ("steps", "ckpt_every")}
         assert {k: v for k, v in vars(cfg.eval).items() if k != "split"} == {
             k: v for k, v in vars(row30.eval).items() if k != "split"}
-    assert rows[0].run_dir("value") == row30.run_dir("value") and rows[0].value == row30.value
+    assert rows[0].run_dir("value") == Path("runs/can_sim_cpu_30_steps6000/value") and rows[0].value == row30.value
     assert (row30.value.plan_bank, row30.value.steps, row30.value.batch_size) == (8, 20000, 64)
-    assert rows[1].run_dir("value") != row30.run_dir("value")
+    assert rows[1].run_dir("value") != rows[0].run_dir("value")
     assert (rows[1].value.plan_bank, rows[1].value.steps, rows[1].value.batch_size) == (0, 500, 16)
     assert (rows[1].value.units, rows[1].value.horizon, rows[1].value.mode) == (row30.value.units, row30.value.horizon, "lps")
 
