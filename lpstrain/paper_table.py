@@ -42,14 +42,15 @@ METHOD_NAMES = {"BC (Diffusion Policy)": "BC"}
 def read_results(path: str | Path) -> tuple[dict[tuple[str, str], float], dict[str, Any]]:
     """One experiment results file, read once: its ``{(method, demos): success %}`` and where
     they come from (the file, its evaluation split, None where it was written before the
-    protocol recorded one, and how many (variant, training seed) runs had not finished)."""
+    protocol recorded one, how many (variant, training seed) runs had not finished and, per
+    cell, how many training seeds it averages)."""
     path = Path(path)
     try:
         doc = json.loads(path.read_text())
         rows = doc["rows"]
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise LpsError(f"{path}: not an experiment results file with 'rows' ({e})") from None
-    out = {}
+    out, seeds = {}, {}
     for r in rows:
         try:
             variant, label, mean = r["variant"], r["label"], float(r["mean"])
@@ -57,9 +58,10 @@ def read_results(path: str | Path) -> tuple[dict[tuple[str, str], float], dict[s
             raise LpsError(f"{path}: a row lacks 'variant', 'label' or 'mean': {r}") from None
         method = label.split(": ", 1)[1] if label.startswith(f"{variant}: ") else label
         out[(METHOD_NAMES.get(method, method), variant)] = 100.0 * mean
+        seeds[(METHOD_NAMES.get(method, method), variant)] = len(r.get("train_seeds") or [])
     values = sorted({value_budget(r["value"].get("settings")) for r in rows if isinstance(r.get("value"), dict)})
     return out, {"file": str(path), "split": doc.get("split"), "not_finished": len(doc.get("not_finished") or []),
-                 "values": values}
+                 "values": values, "seeds": seeds}
 
 
 def value_budget(settings: dict[str, Any] | None) -> str:
@@ -93,12 +95,28 @@ def markdown(table: dict[str, Any]) -> str:
     head = ["Method"] + [f"{t} {d.split()[0]}" for d in DEMOS for t in tasks] + [
         f"avg {d.split()[0]}" for d in DEMOS] + [f"paper avg {d.split()[0]}" for d in DEMOS]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    sources = table.get("sources", {})
+
+    def partial(t: str) -> bool:  # the task's file lists runs not finished
+        return bool(sources.get(t, {}).get("not_finished"))
+
+    def cell(m: str, d: str, t: str, cells: dict[str, dict[str, float]]) -> str:
+        if t not in cells[d]:
+            return "-"
+        if not partial(t):
+            return f"{cells[d][t]:.1f}"
+        k = sources[t].get("seeds", {}).get((m, d), 0)
+        return f"{cells[d][t]:.1f} (partial: {k} training seed{'s' if k != 1 else ''})"
+
     for m in list(table["methods"]) + [p for p in PAPER_AVERAGE if p not in table["methods"]]:
         cells = table["cells"].get(m, {d: {} for d in DEMOS})
-        row = [m] + [f"{cells[d][t]:.1f}" if t in cells[d] else "-" for d in DEMOS for t in tasks]
+        row = [m] + [cell(m, d, t, cells) for d in DEMOS for t in tasks]
         for d in DEMOS:
             a = table["average"].get(m, {}).get(d)
-            row.append("-" if a is None else f"{a[0]:.1f}" + ("" if a[1] == len(tasks) else f" ({a[1]}/{len(tasks)} tasks)"))
+            notes = [] if a is None or a[1] == len(tasks) else [f"{a[1]}/{len(tasks)} tasks"]
+            if a is not None and any(partial(t) for t in cells[d]):
+                notes.append("partial")
+            row.append("-" if a is None else f"{a[0]:.1f}" + (f" ({', '.join(notes)})" if notes else ""))
         paper = PAPER_AVERAGE.get(m)
         row += [f"{v:.1f}" for v in paper] if paper else ["-", "-"]
         lines.append("| " + " | ".join(row) + " |")

@@ -48,9 +48,18 @@ def test_a_partial_table_says_how_many_runs_are_not_finished(tmp_path):
     doc = json.loads(part.read_text())
     doc.update(split="test", not_finished=[{"variant": "50 demos", "train_seed": 1}, {"variant": "50 demos", "train_seed": 2}])
     part.write_text(json.dumps(doc))
-    t = gather({"Lift": part})
+    doc["rows"][0]["train_seeds"] = [0]  # 30 demos: BC of one training seed so far
+    part.write_text(json.dumps(doc))
+    full = _results(tmp_path / "full.json", 0.5, 0.6, 0.7)
+    t = gather({"Lift": part, "Can": full, "Square": None, "Transport": None})
     assert t["sources"]["Lift"]["not_finished"] == 2
-    assert f"- Lift: `{part}` (test episodes; partial: 2 (variant, training seed) runs not finished)" in markdown(t)
+    md = markdown(t)
+    assert f"- Lift: `{part}` (test episodes; partial: 2 (variant, training seed) runs not finished)" in md
+    # in the table itself: the partial task's cells say how many training seeds they hold, and
+    # the averages they enter say they are partial; the complete task's cells stay plain
+    bc = next(line for line in md.splitlines() if line.startswith("| BC |")).split(" | ")
+    assert bc[1:3] == ["90.0 (partial: 1 training seed)", "50.0"]
+    assert bc[9] == "70.0 (2/4 tasks, partial)"
 
 
 def test_the_default_lift_cells_are_the_protocols_table_and_say_so():
