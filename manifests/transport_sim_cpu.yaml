@@ -5,9 +5,22 @@
 #
 #   lps experiment manifests/transport_sim_cpu.yaml
 #
-# Cost: lift_sim_cpu.yaml's estimate, with longer episodes: the scripted demos are ~3x as long
-# as Lift's (benchmarks/results/expert_success.json), and a failed rollout runs the whole
-# horizon.
+# The policy's budget is not chosen on dev episodes yet: `policy.steps` is Lift's 6000. On Can and
+# Square 6000 steps left BC's dev curve rising or at zero, and both now train 30000 steps
+# (can_sim_cpu.yaml, square_sim_cpu.yaml); Transport's whole chain at 12 demos and 2000 steps
+# solved 0/8 (benchmarks/results/transport_quick/). Choose it first, as their headers say, on
+# a 30000-step run of the 30-demo policy of training seed 0:
+#   lps train stage=policy manifest=manifests/transport_sim_cpu.yaml name=transport_bc_budget_30 data.target_episodes=30 policy.steps=30000 policy.ckpt_every=5000
+#   lps train stage=select manifest=manifests/transport_sim_cpu.yaml name=transport_bc_budget_30 data.target_episodes=30 policy.steps=30000 policy.ckpt_every=5000
+#
+# Cost at 30000 policy steps, in core-hours (one core per job, `--jobs 2` runs two), from the
+# rates measured on the AMD EPYC with AVX512-BF16: a policy step ~0.2 s (Can's, same cameras);
+# a failed 700-step episode ~50 core-s for BC and ~60 for LPS (transport_quick's evaluation:
+# 8 episodes in 3.4 / 4.0 min on 2 cores); the value's plan bank ~20 windows/s (Can's 6393 in
+# ~5 min; Transport's demos are ~580 steps: a 30-demo bank ~17400 windows, ~15 min; 50 demos
+# ~25 min). The budget run ~4; the store ~4 (about 2 h on two cores); 6 policies ~10; their dev
+# curves (6 checkpoints x 20 episodes each) ~10; world models ~5; 12 values ~5; the test
+# episodes ~14 (BC 6 x 50, LPS 12 x 50). About 50 core-hours: a day on two cores.
 #
 # Bimanual: two arms of the same robot facing each other (robosuite's opposed configuration),
 # a 14-D action (arm 0's seven numbers, then arm 1's: robot0_dx ... robot0_gripper,
