@@ -12,6 +12,7 @@ Every file names the split its episodes come from.
 from __future__ import annotations
 
 import json
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -67,11 +68,18 @@ def _bars(ax, rows: list[dict[str, Any]]) -> None:
     ax.set_ylim(0, 105)
 
 
+def _title(ax, title: str, fontsize: float) -> None:
+    """``title`` above ``ax``, wrapped to the axes' width (a title wider than its figure is cut
+    off at the edges)."""
+    width_pt = ax.get_position().width * ax.figure.get_figwidth() * 72
+    ax.set_title(textwrap.fill(title, width=max(20, int(width_pt / (0.6 * fontsize)))), fontsize=fontsize)
+
+
 def plot_rows(rows: list[dict[str, Any]], path: Path, title: str) -> None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(max(4, 1.4 * len(rows)), 3.5), dpi=120)
     _bars(ax, rows)
-    ax.set_title(title, fontsize=9)
+    _title(ax, title, 9)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -353,7 +361,7 @@ def plot_experiment(rows: list[dict[str, Any]], path: Path, title: str) -> None:
     fig, axes = plt.subplots(1, 2 if cmp else 1, figsize=(max(4, 1.4 * len(rows)) + (3.5 if cmp else 0), 3.8), dpi=120,
                              squeeze=False)
     _bars(axes[0, 0], rows)
-    axes[0, 0].set_title(title, fontsize=8)
+    _title(axes[0, 0], title, 8)
     if cmp:
         ax = axes[0, 1]
         d = [100 * r["vs_bc"]["diff"] for r in cmp]

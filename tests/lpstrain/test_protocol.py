@@ -696,3 +696,20 @@ def test_a_chain_process_stops_when_the_experiment_is_killed(tmp_path):
         assert not running(child)
     finally:
         parent.kill()
+
+
+def test_a_long_plot_title_is_wrapped_inside_its_figure():
+    """The bar plot of a two-method evaluation is 4 inches wide; its title (task, experiment,
+    split, horizon) used to run past both edges and was cut off."""
+    from lpstrain.report import _plt, _title
+
+    plt = _plt()
+    title = "PickPlaceCan (Panda), can_sim_cpu_30, test episodes, horizon 400, training seed 0"
+    fig, ax = plt.subplots(figsize=(4, 3.5), dpi=120)
+    _title(ax, title, 9)
+    fig.tight_layout()
+    fig.canvas.draw()
+    box = ax.title.get_window_extent()
+    assert ax.title.get_text().replace("\n", " ") == title and "\n" in ax.title.get_text()
+    assert 0 <= box.x0 and box.x1 <= fig.bbox.width
+    plt.close(fig)
