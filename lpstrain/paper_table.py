@@ -57,8 +57,9 @@ def read_results(path: str | Path) -> tuple[dict[tuple[str, str], float], dict[s
         except (KeyError, TypeError, ValueError):
             raise LpsError(f"{path}: a row lacks 'variant', 'label' or 'mean': {r}") from None
         method = label.split(": ", 1)[1] if label.startswith(f"{variant}: ") else label
-        out[(METHOD_NAMES.get(method, method), variant)] = 100.0 * mean
-        seeds[(METHOD_NAMES.get(method, method), variant)] = len(r.get("train_seeds") or [])
+        key = (METHOD_NAMES.get(method, method), variant)
+        out[key] = 100.0 * mean
+        seeds[key] = len(r.get("train_seeds") or [])
     values = sorted({value_budget(r["value"].get("settings")) for r in rows if isinstance(r.get("value"), dict)})
     return out, {"file": str(path), "split": doc.get("split"), "not_finished": len(doc.get("not_finished") or []),
                  "values": values, "seeds": seeds}

@@ -47,7 +47,6 @@ def test_a_partial_table_says_how_many_runs_are_not_finished(tmp_path):
     part = _results(tmp_path / "part.json", 0.9, 0.8, 0.85)
     doc = json.loads(part.read_text())
     doc.update(split="test", not_finished=[{"variant": "50 demos", "train_seed": 1}, {"variant": "50 demos", "train_seed": 2}])
-    part.write_text(json.dumps(doc))
     doc["rows"][0]["train_seeds"] = [0]  # 30 demos: BC of one training seed so far
     part.write_text(json.dumps(doc))
     full = _results(tmp_path / "full.json", 0.5, 0.6, 0.7)
