@@ -17,9 +17,10 @@
 # before its policy budget was chosen (the grid's policies now train 30000 steps): the 6000-step
 # policy and its value in runs/can_sim_cpu_30_steps6000/, the pretraining and the finetuned world
 # model the grid still uses. Its evaluations go to runs/can_sim_cpu_value/eval/ and
-# runs/can_sim_cpu_30_value500/eval/ (dev), never to the grid's test evaluations. Cost on one core: the bank ~8 min (6393 windows x 8 plans), its
-# 20000 steps ~5 min, the 500-step value ~4 min; dev evaluations ~10 min (BC) and 15-25 min per
-# LPS row (its failed episodes run the whole 400 steps).
+# runs/can_sim_cpu_30_value500/eval/ (dev), never to the grid's test evaluations. Cost on one
+# core: the bank ~8 min (6393 windows x 8 plans), its 20000 steps ~5 min, the 500-step value
+# ~4 min; dev evaluations ~10 min (BC) and 15-25 min per LPS row (its failed episodes run the
+# whole 400 steps).
 name: can_sim_cpu_value
 store: data/can_sim.zarr
 preset: small
