@@ -8,11 +8,14 @@ distance, chosen plan nearer than the average plan); one that is fooled picks ou
 
 The same plans are also ranked by two scores that need no value (see ``world_model_scores``):
 the imagined states' similarity to the expert branch, which tells whether the world model
-itself tells plans apart, and the world model's reward head. ``chosen_minus_mean_plan`` is the
-signed per-dimension bias of the value's choice against the average plan (for Lift's OSC
-actions: x, y, z, three rotations, gripper), beside the demo's own bias; ``plan_spread`` is
-how much the sampled plans differ per dimension (their standard deviation across the B plans,
-averaged over the plan's steps and the decisions).
+itself tells plans apart, and the world model's reward head; and by ``consensus``, which needs
+neither the world model nor the value (``lpstrain.steering.consensus_scores``: the plan nearest
+the others, the sampled plans' mode; the ``consensus`` evaluation method), a selection rule a
+value has to beat to be worth its imagination.
+``chosen_minus_mean_plan`` is the signed per-dimension bias of the value's choice against the
+average plan (for Lift's OSC actions: x, y, z, three rotations, gripper), beside the demo's own
+bias; ``plan_spread`` is how much the sampled plans differ per dimension (their standard
+deviation across the B plans, averaged over the plan's steps and the decisions).
 
     python benchmarks/steering_choice.py runs/lift_sim_cpu_30 --store data/lift_sim.zarr \\
         [--value runs/lift_sim_cpu_30/value] [--episodes 30] [--plans 16] [--horizon 8]
@@ -31,7 +34,7 @@ import numpy as np
 import torch
 
 from lpsdata.store import Store
-from lpstrain.steering import Steering
+from lpstrain.steering import Steering, consensus_scores
 from lpstrain.training import load_checkpoint
 
 
@@ -55,9 +58,9 @@ def world_model_scores(steer: Steering, plans: np.ndarray, expert: np.ndarray) -
 def diagnose(policy_dir, wm_dir, value_dir, store, dataset: str = "Lift_Panda", episodes: int = 30, decisions: int = 12,
              plans: int = 16, horizon: int = 8, seed: int = 0) -> dict:
     """The diagnosis of one (policy, finetuned world model, value) on ``dataset``'s demos: per
-    scorer (the value, and the two scores of :func:`world_model_scores`), the mean over
-    decisions of the chosen plan's distance from the demo over the average plan's, and of the
-    correlation of score with that distance; the signed bias of the value's choice."""
+    scorer (the value, the two scores of :func:`world_model_scores` and consensus's),
+    the mean over decisions of the chosen plan's distance from the demo over the average plan's,
+    and of the correlation of score with that distance; the signed bias of the value's choice."""
     policy = load_checkpoint(policy_dir, "policy").model
     loaded_wm = load_checkpoint(wm_dir, "world_model")
     loaded_value = load_checkpoint(value_dir, "value")
@@ -82,7 +85,8 @@ def diagnose(policy_dir, wm_dir, value_dir, store, dataset: str = "Lift_Panda", 
                     obs["proprio"] = ds.array("proprio")[t - policy.obs_horizon + 1 : t + 1]
                 d = steer.plan(obs)
                 expert = ds.array("action")[t : t + horizon]
-                scorers = {"value": d.scores, **world_model_scores(steer, d.plans, expert)}
+                scorers = {"value": d.scores, **world_model_scores(steer, d.plans, expert),
+                           "consensus": consensus_scores(torch.as_tensor(d.plans)).numpy()}
                 dist = np.abs(d.plans - expert[None]).mean((1, 2))
                 row = {}
                 for name, score in scorers.items():

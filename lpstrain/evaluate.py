@@ -4,7 +4,10 @@ Methods:
 
 * ``bc``: the diffusion policy alone (its first ``action_horizon`` actions per call);
 * ``lps``: steering with the robust value trained in mode ``lps``;
-* ``vanilla`` / ``bootstrap``: steering with the value ablations of those modes.
+* ``vanilla`` / ``bootstrap``: steering with the value ablations of those modes;
+* ``consensus``: the control without a world model or a value: of ``eval.num_plans`` sampled
+  plans, the one nearest the others (:class:`lpstrain.steering.Consensus`), ``eval.execute_steps``
+  of it executed.
 
 The simulator is the same env factory that collected the target data
 (:func:`lpsdata.sim.make_env_from_dataset`), run for the task's standard evaluation horizon
@@ -53,14 +56,17 @@ from lpstrain.policy.rollout import BatchPlanner, job_threads, rollout_batched, 
 from lpstrain.report import write_results
 from lpstrain.runs import cached_result, checkpoint_digest, find_checkpoint, keep_result, resolve_device, seed_everything
 from lpstrain.significance import steps_to_success
-from lpstrain.steering import Steering
+from lpstrain.steering import Consensus, Steering
 from lpstrain.training import load_checkpoint, require_done, value_run_name
 
 SPLIT_SEED_BASE = {"dev": 2_000_000, "test": 3_000_000}
 """Base seed of evaluation seed 0 of each split (the module docstring gives every stream)."""
 SEEDS_PER_STREAM = 1_000_000
-METHODS = ("bc", "lps", "vanilla", "bootstrap")
+STEERING_METHODS = ("lps", "vanilla", "bootstrap")
+"""The methods steered by a world model and a value (of the value mode of the same name)."""
+METHODS = ("bc", *STEERING_METHODS, "consensus")
 STEERING_SETTINGS = {"num_plans", "execute_steps", "weighting", "score_discount", "filter"}  # BC ignores them
+CONSENSUS_SETTINGS = {"num_plans", "execute_steps"}  # of STEERING_SETTINGS, what consensus reads
 
 
 def split_base_seed(split: str, seed: int) -> int:
@@ -101,8 +107,8 @@ def resolve_eval(cfg, default_split: str = "dev"):
 def load_steering(method: str, cfg, policy, device) -> Steering:
     """The :class:`lpstrain.steering.Steering` planner of a steering method: its finetuned world
     model and value checkpoints around ``policy``, with the ``eval`` planner settings."""
-    if method not in METHODS or method == "bc":
-        raise LpsError(f"unknown steering method {method!r} (valid: {', '.join(METHODS[1:])})")
+    if method not in STEERING_METHODS:
+        raise LpsError(f"unknown steering method {method!r} (valid: {', '.join(STEERING_METHODS)})")
 
     loaded_wm = load_checkpoint(require_done(cfg, "finetune"), "world_model", device)
     loaded_value = load_checkpoint(require_done(cfg, value_run_name(method)), "value", device)
@@ -120,10 +126,28 @@ def _wm_images(obs: dict[str, np.ndarray], cameras) -> dict[str, np.ndarray]:
     return {c: obs[f"image_{c}"] for c in cameras}
 
 
+def load_consensus(cfg, policy) -> Consensus:
+    """The ``consensus`` method's planner around ``policy``, with the ``eval`` planner settings."""
+    return Consensus(policy, num_plans=cfg.eval.num_plans, horizon=cfg.eval.execute_steps)
+
+
 def steering_planner(method: str, cfg, policy, device):
     """(planner, observer, reset, the cameras the observer reads on every frame) of a steering
-    method for :func:`rollout_policy`."""
+    method (or ``consensus``, which observes nothing) for :func:`rollout_policy`."""
+    if method == "consensus":
+        return consensus_callbacks(load_consensus(cfg, policy))
     return steering_callbacks(load_steering(method, cfg, policy, device))
+
+
+def consensus_callbacks(consensus: Consensus):
+    """(planner, observer, reset, observed cameras) of the ``consensus`` method for
+    :func:`rollout_policy`: it observes nothing between decisions."""
+
+    def plan(history: dict[str, np.ndarray], gen: torch.Generator):
+        consensus.generator = gen
+        return consensus.plan(history)
+
+    return plan, None, None, None
 
 
 def steering_callbacks(steering: Steering):
@@ -164,9 +188,30 @@ class SteeringBatchPlanner(BatchPlanner):
         return self.steering.plan_many(histories, generators, [self.tracks[s] for s in slots])
 
 
+class ConsensusBatchPlanner(BatchPlanner):
+    """The ``consensus`` method over the envs of a batched evaluation: every waiting env's
+    decision in one :meth:`lpstrain.steering.Consensus.plan_many` call (it observes nothing)."""
+
+    def __init__(self, consensus: Consensus):
+        super().__init__(consensus.policy)
+        self.consensus = consensus
+
+    def plan(self, slots, histories, generators):
+        return self.consensus.plan_many(histories, generators)
+
+
+def batch_planner(method: str, cfg, policy, device) -> BatchPlanner | None:
+    """The :class:`BatchPlanner` of a method for :func:`rollout_batched` (``None``: plain BC)."""
+    if method == "bc":
+        return None
+    if method == "consensus":
+        return ConsensusBatchPlanner(load_consensus(cfg, policy))
+    return SteeringBatchPlanner(load_steering(method, cfg, policy, device))
+
+
 def job_checkpoints(cfg, method: str) -> dict[str, Path]:
     """``{stage: checkpoint directory}`` of what a method's evaluation loads."""
-    stages = ["policy"] if method == "bc" else ["policy", "finetune", value_run_name(method)]
+    stages = ["policy", "finetune", value_run_name(method)] if method in STEERING_METHODS else ["policy"]
     return {stage: find_checkpoint(cfg.run_dir(stage)) for stage in stages}
 
 
@@ -177,7 +222,8 @@ def job_key(cfg, method: str, checkpoints: dict[str, Path]) -> dict[str, Any]:
     where they lie: a copied or moved run (or store) reuses its results."""
     import dataclasses
 
-    skip = {"methods", "seeds", "workers", "envs"} | (STEERING_SETTINGS if method == "bc" else set())
+    ignored = {"bc": STEERING_SETTINGS, "consensus": STEERING_SETTINGS - CONSENSUS_SETTINGS}.get(method, set())
+    skip = {"methods", "seeds", "workers", "envs"} | ignored
     settings = {k: v for k, v in dataclasses.asdict(cfg.eval).items() if k not in skip}
     ckpts = {stage: checkpoint_digest(ckpt) for stage, ckpt in checkpoints.items()}
     return {"method": method, "env": env_settings_from_spec(target_spec(cfg)), "settings": settings, "checkpoints": ckpts}
@@ -215,7 +261,8 @@ def _run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int 
     ec = cfg.eval
     device = resolve_device(cfg.device)
     policy = load_checkpoint(require_done(cfg, "policy"), "policy", device).model
-    cams = list(dict.fromkeys([*policy.cameras, *(cfg.data.world_model_cameras() if method != "bc" else [])]))
+    wm_cams = cfg.data.world_model_cameras() if method in STEERING_METHODS else []
+    cams = list(dict.fromkeys([*policy.cameras, *wm_cams]))
     if ec.split is None or ec.max_steps is None:
         raise LpsError("run_job needs a config from resolve_eval (a concrete eval.split and eval.max_steps)")
     base = split_base_seed(ec.split, seed)
@@ -227,7 +274,7 @@ def _run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int 
     if envs > 1:
         with _job_pool(make, envs, pools) as pool:
             seed_everything(seed)
-            planner = None if method == "bc" else SteeringBatchPlanner(load_steering(method, cfg, policy, device))
+            planner = batch_planner(method, cfg, policy, device)
             return rollout_batched(policy, pool, ec.episodes, seed=base, max_steps=ec.max_steps, video_dir=video_dir,
                                    videos=ec.videos, planner=planner, desc=desc, position=position)
     env = make()

@@ -38,13 +38,12 @@ from typing import Any
 
 from lpsdata.errors import LpsError
 from lpstrain.config import ExperimentConfig, GridVariant, load_config
-from lpstrain.evaluate import evaluate
+from lpstrain.evaluate import METHODS, STEERING_METHODS, evaluate
 from lpstrain.recipe import build_store
 from lpstrain.report import write_experiment
 from lpstrain.stages import stage_function
 from lpstrain.training import value_run_name
 
-STEERING = ("lps", "vanilla", "bootstrap")
 REPORTED_SPLIT = "test"
 """The evaluation split of an experiment's table where the manifest's ``eval.split`` is unset."""
 
@@ -52,7 +51,7 @@ REPORTED_SPLIT = "test"
 def stages_for(methods: list[str], from_pretrained: bool) -> list[str]:
     """Training stages a set of methods needs, in order."""
     stages = ["policy", "select"]
-    steer = [m for m in methods if m != "bc"]
+    steer = [m for m in methods if m in STEERING_METHODS]
     if steer:
         stages = (["pretrain"] if from_pretrained else []) + stages + ["finetune"]
         stages += [f"value:{'lps' if m == 'lps' else m}" for m in steer]
@@ -99,14 +98,14 @@ def grid_runs(manifest: str | Path, overrides: list[str] | None = None) -> list[
         if len(set(seeds)) != len(seeds):
             raise LpsError(f"{manifest}: grid[{i}] ({v.label!r}): train_seeds repeat a seed: {seeds}")
         for m in v.methods:
-            if m not in ("bc", *STEERING):
-                raise LpsError(f"{manifest}: grid[{i}] ({v.label!r}): unknown method {m!r} (valid: bc, {', '.join(STEERING)})")
+            if m not in METHODS:
+                raise LpsError(f"{manifest}: grid[{i}] ({v.label!r}): unknown method {m!r} (valid: {', '.join(METHODS)})")
         for k in seeds or [vcfg.seed]:
             cfg = load_config(manifest, sets)
             cfg.eval.methods = list(v.methods)
             if seeds:  # per-seed directories under each stage's own
                 cfg.seed = k
-                per_seed = ["policy", "finetune", "eval", *(value_run_name(m) for m in STEERING)]
+                per_seed = ["policy", "finetune", "eval", *(value_run_name(m) for m in STEERING_METHODS)]
                 cfg.stage_dirs = {**cfg.stage_dirs, "pretrain": str(vcfg.run_dir("pretrain")),
                                   **{s: str(vcfg.run_dir(s) / f"seed{k}") for s in per_seed}}
             runs.append(SeedRun(v, i, k, cfg, vcfg))
@@ -131,7 +130,7 @@ def run_dirs(run: SeedRun) -> set[str]:
     """The run directories a (variant, training seed) trains or evaluates into, its shared
     pretraining aside."""
     cfg = run.cfg
-    return {str(cfg.run_dir(s)) for s in ("policy", "finetune", "eval", *(value_run_name(m) for m in STEERING))}
+    return {str(cfg.run_dir(s)) for s in ("policy", "finetune", "eval", *(value_run_name(m) for m in STEERING_METHODS))}
 
 
 def run_chains(runs: list[SeedRun]) -> list[list[SeedRun]]:

@@ -23,7 +23,8 @@ from lpstrain.policy.select import read_selection
 from lpstrain.significance import bootstrap_mean, mcnemar_exact, mean_std, paired_bootstrap, steps_to_success
 from lpstrain.training import value_run_name
 
-LABELS = {"bc": "BC (Diffusion Policy)", "lps": "LPS", "vanilla": "LPS, vanilla value", "bootstrap": "LPS, bootstrap value"}
+LABELS = {"bc": "BC (Diffusion Policy)", "lps": "LPS", "vanilla": "LPS, vanilla value", "bootstrap": "LPS, bootstrap value",
+          "consensus": "Consensus of the plans (no value)"}
 VALUE_DIAGNOSTICS = ("value/cos_sim", "value/penalty", "value/return_expert", "value/return_policy")
 """Keys of the value stage's metrics.jsonl whose final values the report shows (when logged)."""
 BOOTSTRAP_RESAMPLES = 10000

@@ -13,6 +13,9 @@ One decision (:meth:`Steering.plan`):
    (``discounted``: weight ``d**(h-1-k)`` for step k, later states weigh more; or ``mean`` /
    ``last`` for the ablation);
 5. the best plan is returned (with every score) and executed open-loop for ``h`` steps.
+
+:class:`Consensus` is the control without a world model or a value: the same ``B`` plans, the
+one nearest the others chosen.
 """
 
 from __future__ import annotations
@@ -184,12 +187,55 @@ class Steering:
         generator its plans' noise is drawn from, its :class:`Track`. The ``N x B`` plans are
         sampled in one policy call and imagined in one world-model call."""
         start = self._start_states(tracks)
-        dev = self.wm.device
-        batch = {k: torch.stack([torch.as_tensor(np.ascontiguousarray(o[k]), device=dev) for o in obs]) for k in obs[0]}
-        gens = generators if all(g is not None for g in generators) else None
-        plans = self.policy.sample(batch, num_samples=self.num_plans, generator=gens)[:, : self.horizon]
-        scores = self.score(plans, start).view(len(tracks), self.num_plans)
-        best = scores.argmax(-1)
-        plans = plans.view(len(tracks), self.num_plans, *plans.shape[1:])
-        return [Decision(plans[i, best[i]].cpu().numpy(), scores[i].cpu().numpy(), int(best[i]), plans[i].cpu().numpy())
-                for i in range(len(tracks))]
+        plans = sample_plans(self.policy, obs, generators, self.num_plans, self.horizon, self.wm.device)
+        scores = self.score(plans.flatten(0, 1), start).view(len(tracks), self.num_plans)
+        return decisions(plans, scores)
+
+
+def sample_plans(policy, obs: list[dict[str, np.ndarray | Tensor]], generators: list[torch.Generator | None],
+                 num_plans: int, horizon: int, device) -> Tensor:
+    """(N, B, h, A): ``num_plans`` plans of the first ``horizon`` actions for each of N
+    observation histories, in one policy call; episode ``i``'s noise from ``generators[i]``."""
+    batch = {k: torch.stack([torch.as_tensor(np.ascontiguousarray(o[k]), device=device) for o in obs]) for k in obs[0]}
+    gens = generators if all(g is not None for g in generators) else None
+    plans = policy.sample(batch, num_samples=num_plans, generator=gens)[:, :horizon]
+    return plans.view(len(obs), num_plans, *plans.shape[1:])
+
+
+def decisions(plans: Tensor, scores: Tensor) -> list[Decision]:
+    """(N, B, h, A) plans and their (N, B) scores -> each episode's :class:`Decision` (its best plan)."""
+    best = scores.argmax(-1)
+    return [Decision(plans[i, best[i]].cpu().numpy(), scores[i].cpu().numpy(), int(best[i]), plans[i].cpu().numpy())
+            for i in range(len(plans))]
+
+
+def consensus_scores(plans: Tensor) -> Tensor:
+    """(..., B, h, A) plans -> (..., B): minus each plan's mean distance to the other plans of
+    its decision (the mean absolute difference of their actions, in the dataset's units). The
+    highest is the plan nearest the others: the mode of what the policy samples."""
+    d = (plans[..., :, None, :, :] - plans[..., None, :, :, :]).abs().mean((-2, -1))
+    return -d.sum(-1) / max(plans.shape[-3] - 1, 1)
+
+
+class Consensus:
+    """Best-of-B without a world model or a value (the ``consensus`` evaluation method, a
+    control for steering): of ``num_plans`` plans the policy samples, the one nearest the others
+    (:func:`consensus_scores`), its first ``horizon`` actions executed. A value that steers has
+    to beat this rule, which costs only the policy's sampling of B plans."""
+
+    def __init__(self, policy, num_plans: int = 64, horizon: int = 16, generator: torch.Generator | None = None):
+        if horizon > policy.pred_horizon:
+            raise ValueError(f"horizon {horizon} exceeds the policy's plan length {policy.pred_horizon}")
+        self.policy, self.num_plans, self.horizon, self.generator = policy, num_plans, horizon, generator
+
+    @torch.no_grad()
+    def plan(self, obs: dict[str, np.ndarray | Tensor]) -> Decision:
+        """``obs``: the policy's observation history, as :meth:`Steering.plan` takes it."""
+        return self.plan_many([obs], [self.generator])[0]
+
+    @torch.no_grad()
+    def plan_many(self, obs: list[dict[str, np.ndarray | Tensor]],
+                  generators: list[torch.Generator | None]) -> list[Decision]:
+        """One decision per observation history, every ``N x B`` plan sampled in one policy call."""
+        plans = sample_plans(self.policy, obs, generators, self.num_plans, self.horizon, self.policy.device)
+        return decisions(plans, consensus_scores(plans.float()))

@@ -12,8 +12,8 @@ generator and observation history and renders the same frames, so its outcome is
 :func:`rollout_policy` gives it (up to the float summation order of a batch).
 
 Videos show the camera images enlarged to at least 256 px high under a caption: method, seed,
-episode and outcome, the step, and for a steering planner the chosen plan, its value, the best
-and mean of the ``B`` plans' values and a bar per plan (:func:`lpsdata.viz.caption_frame`).
+episode and outcome, the step, and for a planner that chooses among ``B`` plans the chosen
+plan, its score, the best and mean of the plans' scores and a bar per plan (:func:`lpsdata.viz.caption_frame`).
 """
 
 from __future__ import annotations
@@ -58,12 +58,13 @@ def stack_history(history: deque) -> dict[str, np.ndarray]:
 
 def frame_caption(step: int, max_steps: int, decision: "Decision | None", decisions: int) -> Caption:
     """The caption of a video frame at ``step``: the step and, under a steering decision, the
-    chosen plan, its value and the best / mean value of the plans it was chosen from."""
+    chosen plan, its score (a steering value's, or consensus's) and the best / mean score of the
+    plans it was chosen from."""
     lines = [f"step {step}/{max_steps}   decision {decisions}"]
     if decision is None:
         return lines, None, None
     sc = np.asarray(decision.scores, np.float64)
-    lines.append(f"plan {decision.best}/{len(sc)}: value {sc[decision.best]:.4g}  (best {sc.max():.4g}, mean {sc.mean():.4g})")
+    lines.append(f"plan {decision.best}/{len(sc)}: score {sc[decision.best]:.4g}  (best {sc.max():.4g}, mean {sc.mean():.4g})")
     return lines, sc, int(decision.best)
 
 

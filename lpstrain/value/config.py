@@ -75,7 +75,9 @@ class EvalConfig:
     """Closed-loop evaluation in robosuite and the steering planner's settings."""
 
     methods: list[str] = field(default_factory=lambda: ["bc", "lps"])
-    """Methods to evaluate: ``bc`` (the policy alone), ``lps`` and value ablations."""
+    """Methods to evaluate: ``bc`` (the policy alone), ``lps`` and its value ablations
+    (``vanilla``, ``bootstrap``), and ``consensus`` (of ``num_plans`` sampled plans the one
+    nearest the others: best-of-B with no world model or value, a control for steering)."""
     episodes: int = 50
     """Episodes per method and seed."""
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])

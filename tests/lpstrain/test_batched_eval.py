@@ -14,10 +14,10 @@ from lpsdata.errors import LpsError
 from lpsdata.sim import EnvPool, make_env
 from lpsdata.stats import Normalizer
 from lpstrain.config import load_config
-from lpstrain.evaluate import SteeringBatchPlanner, steering_callbacks
+from lpstrain.evaluate import ConsensusBatchPlanner, SteeringBatchPlanner, consensus_callbacks, steering_callbacks
 from lpstrain.policy.model import DiffusionPolicy
 from lpstrain.policy.rollout import BatchPlanner, policy_planner, rollout_batched, rollout_policy
-from lpstrain.steering import Steering
+from lpstrain.steering import Consensus, Steering, consensus_scores
 from lpstrain.world_model.config import PRESETS, WorldModelConfig
 from lpstrain.world_model.model import WorldModel
 
@@ -74,10 +74,13 @@ class Recorder:
 
 
 def sequential(env, policy, steering=None):
+    """The sequential loop; ``steering``: a Steering or Consensus planner (None: BC)."""
     rec = Recorder()
     current = [-1]
     if steering is None:
         plan, observe, reset, cams = policy_planner(policy), None, None, None
+    elif isinstance(steering, Consensus):
+        plan, observe, reset, cams = consensus_callbacks(steering)
     else:
         plan, observe, reset, cams = steering_callbacks(steering)
 
@@ -98,7 +101,12 @@ def sequential(env, policy, steering=None):
 
 def batched(pool, policy, steering=None, groups=1):
     rec = Recorder()
-    inner = BatchPlanner(policy) if steering is None else SteeringBatchPlanner(steering)
+    if steering is None:
+        inner = BatchPlanner(policy)
+    elif isinstance(steering, Consensus):
+        inner = ConsensusBatchPlanner(steering)
+    else:
+        inner = SteeringBatchPlanner(steering)
     episode_of: dict[int, int] = {}
 
     class Recorded(type(inner)):
@@ -159,6 +167,28 @@ def test_batched_steering_episodes_are_the_sequential_ones(env, pool, context):
     assert [len(p) for p in seq[1].plans] == [3] * EPISODES  # plans of 5: 5 + 5 + 4
     # 2 envs decide together (4 plans each in one imagination) until the third episode runs alone
     assert calls[:3] == [8, 8, 8] and calls[-1] == 4
+
+
+def test_batched_consensus_episodes_are_the_sequential_ones(env, pool):
+    """The consensus control: the same episodes batched as one at a time; every executed plan
+    is the one of its decision's sampled plans nearest the others."""
+    policy = tiny_policy(env.proprio_dim)
+    chosen = []
+
+    class Kept(Consensus):
+        def plan_many(self, obs, generators):
+            out = super().plan_many(obs, generators)
+            chosen.extend(out)
+            return out
+
+    seq = sequential(env, policy, Kept(policy, num_plans=4, horizon=5))
+    bat = batched(pool, policy, Kept(policy, num_plans=4, horizon=5))
+    assert_same_episodes(seq, bat)
+    assert [len(p) for p in seq[1].plans] == [3] * EPISODES  # plans of 5: 5 + 5 + 4
+    for d in chosen:
+        assert d.best == int(np.argmax(consensus_scores(torch.as_tensor(d.plans)).numpy()))
+        np.testing.assert_allclose(d.plan, d.plans[d.best])
+    assert len({d.best for d in chosen}) > 1  # not always the same index
 
 
 def test_steering_plan_many_is_plan_per_episode(env):

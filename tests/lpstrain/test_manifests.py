@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from lpstrain.config import load_config
+from lpstrain.evaluate import METHODS
 
 MANIFESTS = sorted((Path(__file__).resolve().parents[2] / "manifests").glob("*.yaml"))
 
@@ -22,7 +23,7 @@ def test_manifest_and_its_variants_load(path):
     assert cfg.name
     for v in cfg.grid:
         variant = load_config(path, v.set)
-        assert set(v.methods) <= {"bc", "lps", "vanilla", "bootstrap"}
+        assert set(v.methods) <= set(METHODS)
         assert variant.data.target == cfg.data.target
 
 
@@ -185,6 +186,29 @@ def test_the_can_value_grid_steers_the_can_table_runs_on_dev_episodes_only():
     assert rows[1].run_dir("value") != rows[0].run_dir("value")
     assert (rows[1].value.plan_bank, rows[1].value.steps, rows[1].value.batch_size) == (0, 500, 16)
     assert (rows[1].value.units, rows[1].value.horizon, rows[1].value.mode) == (row30.value.units, row30.value.horizon, "lps")
+
+
+def test_the_can_consensus_grid_evaluates_the_can_table_runs_on_dev_episodes_only():
+    """can_sim_cpu_consensus.yaml: the 30-demo row of can_sim_cpu.yaml (its pretraining, policies,
+    world models and values, the same settings and training seeds), evaluated with BC, consensus
+    and LPS-sim* on dev episodes, in an evaluation directory of its own."""
+    root = MANIFESTS[0].parent
+    table = load_config(root / "can_sim_cpu.yaml")
+    row30 = next(load_config(root / "can_sim_cpu.yaml", v.set) for v in table.grid
+                 if "data.target_episodes=30" in v.set and "finetune.from_pretrained=false" not in v.set)
+    table_evals = {str(load_config(root / "can_sim_cpu.yaml", v.set).run_dir("eval")) for v in table.grid}
+    grid = load_config(root / "can_sim_cpu_consensus.yaml")
+    assert grid.train_seeds == table.train_seeds
+    (variant,) = grid.grid
+    assert variant.methods == ["bc", "consensus", "lps"]
+    cfg = load_config(root / "can_sim_cpu_consensus.yaml", variant.set)
+    assert cfg.eval.split == "dev" and row30.eval.split == "test"
+    assert str(cfg.run_dir("eval")) not in table_evals
+    assert all(cfg.run_dir(s) == row30.run_dir(s) for s in ("pretrain", "policy", "finetune", "value"))
+    assert (cfg.store, cfg.data, cfg.world_model, cfg.pretrain, cfg.finetune, cfg.policy, cfg.value) == (
+        row30.store, row30.data, row30.world_model, row30.pretrain, row30.finetune, row30.policy, row30.value)
+    assert {k: v for k, v in vars(cfg.eval).items() if k != "split"} == {
+        k: v for k, v in vars(row30.eval).items() if k != "split"}
 
 
 def test_the_quickstart_value_grid_steers_the_quickstarts_own_runs_on_dev_episodes():

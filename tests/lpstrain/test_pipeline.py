@@ -302,3 +302,34 @@ def test_a_world_model_of_two_cameras_steers(tmp_path, quickstart):
     res = ev.evaluate(cfg, tmp_path / "eval")
     r = res["methods"]["lps"]["per_seed"]["0"]
     assert r["episodes"] == 1 and 1 <= r["lengths"][0] <= 12
+
+
+def test_consensus_evaluates_from_the_policy_alone(tmp_path, quickstart):
+    """eval.methods=[consensus]: an experiment with a policy and no world model or value
+    evaluates; its results depend on the policy and on num_plans / execute_steps, not on the
+    value's planner settings; eval.envs=2 gives eval.envs=1's episodes."""
+    import lpstrain.evaluate as ev
+    from lpstrain.config import load_config
+    from lpstrain.experiment import stages_for
+
+    assert stages_for(["bc", "consensus"], True) == ["policy", "select"]
+    assert stages_for(["consensus", "lps"], True) == ["pretrain", "policy", "select", "finetune", "value:lps"]
+    root, _, _ = quickstart
+    qs = root / "qs" / "runs" / "qs"
+    cfg = load_config(root / "tiny.yaml", [f"store={root / 'qs' / 'store.zarr'}", f"runs_dir={tmp_path / 'runs'}",
+                                            "name=consensus", f"stage_dirs.policy={qs / 'policy'}",
+                                            "eval.methods=[bc,consensus]", "eval.episodes=2", "eval.videos=1", "eval.envs=1"])
+    assert not cfg.run_dir("finetune").exists() and not cfg.run_dir("value").exists()
+    one = ev.evaluate(cfg, tmp_path / "one")
+    r = one["methods"]["consensus"]["per_seed"]["0"]
+    assert r["episodes"] == 2 and all(1 <= n <= 12 for n in r["lengths"])
+    kept = json.loads((tmp_path / "one" / "per_seed" / "consensus_seed0.json").read_text())
+    assert set(kept["key"]["checkpoints"]) == {"policy"}
+    assert kept["key"]["settings"]["num_plans"] == 4 and "weighting" not in kept["key"]["settings"]
+    assert len(list((tmp_path / "one" / "videos" / "consensus_seed0").glob("*.mp4"))) == 1
+    before = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "one" / "per_seed").iterdir()}
+    cfg.eval.weighting, cfg.eval.filter = "mean", "episode"  # read by the value's steering only
+    assert ev.evaluate(cfg, tmp_path / "one")["methods"] == one["methods"]
+    assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "one" / "per_seed").iterdir()} == before
+    cfg.eval.envs = 2
+    assert ev.evaluate(cfg, tmp_path / "two")["methods"] == one["methods"]

@@ -17,7 +17,7 @@ def test_frame_caption_names_the_step_and_the_chosen_plan():
     plans = np.zeros((4, 8, 7))
     d = Decision(plans[2], np.array([0.1, 0.3, 0.8, 0.2]), 2, plans)
     lines, scores, chosen = frame_caption(17, 400, d, 3)
-    assert lines == ["step 17/400   decision 3", "plan 2/4: value 0.8  (best 0.8, mean 0.35)"]
+    assert lines == ["step 17/400   decision 3", "plan 2/4: score 0.8  (best 0.8, mean 0.35)"]
     assert chosen == 2 and scores.tolist() == [0.1, 0.3, 0.8, 0.2]
     assert frame_caption(0, 400, None, 0) == (["step 0/400   decision 0"], None, None)
 

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from lpsdata.stats import Normalizer
-from lpstrain.steering import Steering, plan_weights
+from lpstrain.steering import Consensus, Steering, consensus_scores, plan_weights
 from lpstrain.world_model.config import PRESETS, WorldModelConfig
 from lpstrain.world_model.model import WorldModel
 
@@ -17,6 +18,7 @@ class FixedPlans:
     pred_horizon = 8
     cameras = ["agentview"]
     uses_proprio = False
+    device = torch.device("cpu")
 
     def __init__(self, plans):
         self.plans = plans
@@ -69,6 +71,41 @@ def test_planner_picks_the_best_plan_in_one_batched_imagination():
     assert d.best == int(np.argmax(expected))
     np.testing.assert_allclose(d.plan, plans[d.best, :h].numpy())
     assert d.plans.shape == (B, h, 3)
+
+
+def test_consensus_scores_rank_plans_by_their_mean_distance_to_the_others():
+    # three plans of 2 steps x 1 action: 0, 1 and 0.4 everywhere; mean distances to the others
+    # 0.7, 0.8 and 0.5: the middle one is the consensus
+    plans = torch.tensor([0.0, 1.0, 0.4])[:, None, None].expand(3, 2, 1)
+    assert torch.allclose(consensus_scores(plans), torch.tensor([-0.7, -0.8, -0.5]))
+    # leading dimensions are decisions, each ranked among its own plans
+    many = torch.rand(4, 5, 3, 2)
+    np.testing.assert_allclose(consensus_scores(many)[2].numpy(), consensus_scores(many[2]).numpy(), atol=1e-6)
+    # the distance is over every step and action dimension
+    far = torch.zeros(3, 4, 2)
+    far[1, 3, 1] = 8.0
+    assert consensus_scores(far).argmin() == 1
+
+
+def test_consensus_executes_the_plan_nearest_the_others_without_a_world_model():
+    B, h = 5, 4
+    plans = torch.zeros(B, 8, 3)
+    plans[0] += 0.9  # the outliers: far from the rest
+    plans[4] -= 0.7
+    plans[2] += 0.05  # the plan nearest the others
+    plans[1] += 0.1
+    plans[3] -= 0.1
+    policy = FixedPlans(plans)
+    c = Consensus(policy, num_plans=B, horizon=h)
+    img = np.zeros((2, 32, 32, 3), np.uint8)
+    d = c.plan({"image_agentview": img})
+    assert policy.calls == [B]
+    assert d.best == 2
+    np.testing.assert_allclose(d.plan, plans[2, :h].numpy())
+    assert d.plans.shape == (B, h, 3) and d.scores.shape == (B,)
+    np.testing.assert_allclose(d.scores, consensus_scores(plans[:, :h]).numpy(), atol=1e-6)
+    with pytest.raises(ValueError, match="plan length 8"):
+        Consensus(policy, num_plans=B, horizon=9)
 
 
 def test_context_filtering_starts_from_the_last_frames_only():

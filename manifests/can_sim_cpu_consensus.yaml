@@ -1,0 +1,100 @@
+# A control for steering, on dev episodes: the consensus of the plans. On Can's demo frames
+# (benchmarks/steering_choice.py, 30 demos, training seeds 0 and 1, 166 decisions of 16 plans)
+# the value's chosen plan is 1.33x / 1.24x the average plan's distance from the demo's actions:
+# it pulls away from the expert. The plan nearest the other plans (lpstrain.steering.Consensus:
+# no world model, no value) is 0.83x / 0.84x. So, in closed loop on the same 50 dev episodes at
+# Can's horizon, per training seed: BC (the policy alone), consensus (16 plans, the one nearest
+# the others, 8 steps of it executed: the grid's planner settings) and LPS-sim* (the grid's
+# value). A value worth its imagination beats consensus; if consensus beats BC, choosing among
+# the policy's plans can help and what fails is the value's choice.
+#
+#   lps experiment manifests/can_sim_cpu_consensus.yaml
+#
+# Reuses the 30-demo runs of `lps experiment manifests/can_sim_cpu.yaml` (the same settings:
+# its pretraining, policies, world models and values); every evaluation here is on dev episodes,
+# in runs/can_sim_cpu_consensus/eval/, never in the grid's test evaluations. Cost on two cores,
+# with those runs done: per training seed BC ~5 min, consensus ~7 min, LPS-sim* ~9 min.
+name: can_sim_cpu_consensus
+store: data/can_sim.zarr
+preset: small
+seed: 0
+data:
+  pretrain:
+    - {dataset: PickPlaceCan_IIWA, weight: 1.0}
+    - {dataset: PickPlaceCan_UR5e, weight: 1.0}
+    - {dataset: PickPlaceCan_Kinova3, weight: 1.0}
+  target: PickPlaceCan_Panda
+  heldout_episodes: 0
+  camera: robot0_eye_in_hand
+  policy_cameras: [agentview, robot0_eye_in_hand]
+world_model:
+  image_size: 64
+  deter: 256
+  hidden: 256
+  stoch: 16
+  classes: 16
+  cnn_depth: 16
+  mlp_units: 128
+  flow_depth: 8
+  reward_bins: 63
+pretrain:
+  action_source: flow
+  steps: 2000
+  batch_size: 8
+  seq_len: 16
+  lr: 3.0e-4
+  log_every: 50
+  ckpt_every: 250
+finetune:
+  from_pretrained: true
+  action_norm: minmax
+  steps: 2000
+  batch_size: 8
+  seq_len: 16
+  lr: 3.0e-4
+  log_every: 50
+  ckpt_every: 250
+policy:
+  steps: 30000  # chosen on dev episodes (can_sim_cpu.yaml's header)
+  batch_size: 32
+  lr: 3.0e-4
+  warmup_steps: 100
+  ema_decay: 0.995
+  log_every: 25
+  ckpt_every: 5000
+  select: best_dev
+  select_episodes: 20
+value:
+  mode: lps
+  horizon: 16
+  units: 64
+  layers: 2
+  plan_bank: 8
+  steps: 20000
+  batch_size: 64
+  log_every: 200
+  ckpt_every: 5000
+eval:
+  split: dev
+  episodes: 25
+  seeds: [0, 1]
+  workers: 1  # one job at a time, its episodes in eval.envs (default 4) simulator processes
+  num_plans: 16
+  execute_steps: 8
+  videos: 1
+train_seeds: [0, 1, 2]
+store_recipe:
+  collect:
+    - {task: PickPlaceCan, robot: IIWA, episodes: 100, image_size: 84, seed: 0}
+    - {task: PickPlaceCan, robot: UR5e, episodes: 100, image_size: 84, seed: 0}
+    - {task: PickPlaceCan, robot: Kinova3, episodes: 100, image_size: 84, seed: 0}
+    - {task: PickPlaceCan, robot: Panda, episodes: 50, image_size: 84, seed: 0}
+  flow:
+    - {camera: robot0_eye_in_hand, method: dis-medium}
+  stats: true
+grid:
+  - label: "30 demos"
+    set: ["name=can_sim_cpu_30", "data.target_episodes=30", "stage_dirs.pretrain=runs/can_sim_cpu/pretrain",
+          "stage_dirs.eval=runs/can_sim_cpu_consensus/eval"]
+    methods: [bc, consensus, lps]
+    names: {consensus: "Consensus of 16 plans", lps: "LPS-sim*"}
