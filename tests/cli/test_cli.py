@@ -49,6 +49,13 @@ def test_command_lists_show_each_summary_on_one_line():
     assert all(len(line.split()) > 2 for line in sub.splitlines() if line.startswith("│ ") and line.strip("│ "))
 
 
+def test_eval_help_names_every_evaluation_method():
+    from lpstrain.evaluate import METHODS
+
+    out = " ".join(runner.invoke(app, ["eval", "--help"], env={"COLUMNS": "200"}).output.replace("│", " ").split())
+    assert all(f"{m} (" in out or f"{m}," in out for m in METHODS), out
+
+
 def test_collect_help_names_every_expert_pair_and_its_gripper():
     """``lps collect robosuite --help`` lists the pairs lpsdata.experts has, and the grippers."""
     from lpsdata.experts import EXPERT_GRIPPERS, EXPERT_TASKS
