@@ -92,7 +92,8 @@ def eval_cmd(
         help="manifest=PATH, then key=value overrides (e.g. eval.methods=bc,lps eval.episodes=50 "
         "eval.seeds=0,1,2). The short forms methods=, episodes=, seeds=, num_plans=, workers=, envs=, split= set "
         "the eval.* keys. Methods: bc (the policy alone), lps, vanilla, bootstrap (steered by the value of that "
-        "mode), consensus (of num_plans plans the one nearest the others: no world model or value). split=dev (the default) or split=test (frozen episodes, for reported tables only). "
+        "mode), consensus (of num_plans plans the one nearest the others: no world model or value). "
+        "split=dev (the default) or split=test (frozen episodes, for reported tables only). "
         "Finished (method, seed) results are reused; workers=N runs N (method, seed) jobs at a time; envs=N (default 4) runs "
         "each job's episodes in N simulator processes with the policy batched across them (the same results; "
         "a job then takes N + 1 processes, so keep workers * (envs + 1) near what the cores can run).",

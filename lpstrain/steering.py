@@ -87,8 +87,7 @@ class Steering:
     def __init__(self, wm, normalizer, policy, value, num_plans: int = 64, horizon: int = 16,
                  weighting: str = "discounted", discount: float = 0.9, generator: torch.Generator | None = None,
                  context: int | None = None):
-        if horizon > policy.pred_horizon:
-            raise ValueError(f"horizon {horizon} exceeds the policy's plan length {policy.pred_horizon}")
+        check_horizon(horizon, policy)
         if context is not None and context < 1:
             raise ValueError(f"context must be >= 1 frame, got {context}")
         self.wm, self.normalizer, self.policy, self.value = wm, normalizer, policy, value
@@ -192,6 +191,12 @@ class Steering:
         return decisions(plans, scores)
 
 
+def check_horizon(horizon: int, policy) -> None:
+    """A planner executes the first ``horizon`` actions of a plan: at most the policy's plan length."""
+    if horizon > policy.pred_horizon:
+        raise ValueError(f"horizon {horizon} exceeds the policy's plan length {policy.pred_horizon}")
+
+
 def sample_plans(policy, obs: list[dict[str, np.ndarray | Tensor]], generators: list[torch.Generator | None],
                  num_plans: int, horizon: int, device) -> Tensor:
     """(N, B, h, A): ``num_plans`` plans of the first ``horizon`` actions for each of N
@@ -224,8 +229,7 @@ class Consensus:
     to beat this rule, which costs only the policy's sampling of B plans."""
 
     def __init__(self, policy, num_plans: int = 64, horizon: int = 16, generator: torch.Generator | None = None):
-        if horizon > policy.pred_horizon:
-            raise ValueError(f"horizon {horizon} exceeds the policy's plan length {policy.pred_horizon}")
+        check_horizon(horizon, policy)
         self.policy, self.num_plans, self.horizon, self.generator = policy, num_plans, horizon, generator
 
     @torch.no_grad()

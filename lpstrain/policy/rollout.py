@@ -13,7 +13,8 @@ generator and observation history and renders the same frames, so its outcome is
 
 Videos show the camera images enlarged to at least 256 px high under a caption: method, seed,
 episode and outcome, the step, and for a planner that chooses among ``B`` plans the chosen
-plan, its score, the best and mean of the plans' scores and a bar per plan (:func:`lpsdata.viz.caption_frame`).
+plan, its score, the best and mean of the plans' scores and a bar per plan
+(:func:`lpsdata.viz.caption_frame`).
 """
 
 from __future__ import annotations
