@@ -69,6 +69,9 @@ class SeedRun:
     cfg: ExperimentConfig
     pretrain_cfg: ExperimentConfig
     """The variant's shared pretraining (its ``seed`` is the manifest's)."""
+    planned_seeds: tuple[int, ...] = ()
+    """Every training seed the grid gives this variant (a table of the runs finished so far
+    tells complete rows from partial ones by it)."""
 
 
 def variant_overrides(manifest: str | Path, v: GridVariant, index: int, overrides: list[str]) -> list[str]:
@@ -100,7 +103,8 @@ def grid_runs(manifest: str | Path, overrides: list[str] | None = None) -> list[
         for m in v.methods:
             if m not in METHODS:
                 raise LpsError(f"{manifest}: grid[{i}] ({v.label!r}): unknown method {m!r} (valid: {', '.join(METHODS)})")
-        for k in seeds or [vcfg.seed]:
+        planned = tuple(seeds or [vcfg.seed])
+        for k in planned:
             cfg = load_config(manifest, sets)
             cfg.eval.methods = list(v.methods)
             if seeds:  # per-seed directories under each stage's own
@@ -108,7 +112,7 @@ def grid_runs(manifest: str | Path, overrides: list[str] | None = None) -> list[
                 per_seed = ["policy", "finetune", "eval", *(value_run_name(m) for m in STEERING_METHODS)]
                 cfg.stage_dirs = {**cfg.stage_dirs, "pretrain": str(vcfg.run_dir("pretrain")),
                                   **{s: str(vcfg.run_dir(s) / f"seed{k}") for s in per_seed}}
-            runs.append(SeedRun(v, i, k, cfg, vcfg))
+            runs.append(SeedRun(v, i, k, cfg, vcfg, planned))
     return runs
 
 

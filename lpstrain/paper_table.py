@@ -43,14 +43,17 @@ def read_results(path: str | Path) -> tuple[dict[tuple[str, str], float], dict[s
     """One experiment results file, read once: its ``{(method, demos): success %}`` and where
     they come from (the file, its evaluation split, None where it was written before the
     protocol recorded one, how many (variant, training seed) runs had not finished and, per
-    cell, how many training seeds it averages)."""
+    cell, how many training seeds it averages and whether that is fewer than the grid plans:
+    ``partial``, read from the row's ``planned_train_seeds``, or from the file's unfinished runs
+    where rows do not record it)."""
     path = Path(path)
     try:
         doc = json.loads(path.read_text())
         rows = doc["rows"]
     except (OSError, ValueError, KeyError, TypeError) as e:
         raise LpsError(f"{path}: not an experiment results file with 'rows' ({e})") from None
-    out, seeds = {}, {}
+    out, seeds, partial = {}, {}, {}
+    unfinished = bool(doc.get("not_finished"))
     for r in rows:
         try:
             variant, label, mean = r["variant"], r["label"], float(r["mean"])
@@ -60,9 +63,11 @@ def read_results(path: str | Path) -> tuple[dict[tuple[str, str], float], dict[s
         key = (METHOD_NAMES.get(method, method), variant)
         out[key] = 100.0 * mean
         seeds[key] = len(r.get("train_seeds") or [])
+        planned = r.get("planned_train_seeds")
+        partial[key] = unfinished if planned is None else seeds[key] < len(planned)
     values = sorted({value_budget(r["value"].get("settings")) for r in rows if isinstance(r.get("value"), dict)})
     return out, {"file": str(path), "split": doc.get("split"), "not_finished": len(doc.get("not_finished") or []),
-                 "values": values, "seeds": seeds}
+                 "values": values, "seeds": seeds, "partial": partial}
 
 
 def value_budget(settings: dict[str, Any] | None) -> str:
@@ -98,13 +103,13 @@ def markdown(table: dict[str, Any]) -> str:
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     sources = table.get("sources", {})
 
-    def partial(t: str) -> bool:  # the task's file lists runs not finished
-        return bool(sources.get(t, {}).get("not_finished"))
+    def partial(m: str, d: str, t: str) -> bool:  # the cell holds fewer training seeds than its grid plans
+        return bool(sources.get(t, {}).get("partial", {}).get((m, d)))
 
     def cell(m: str, d: str, t: str, cells: dict[str, dict[str, float]]) -> str:
         if t not in cells[d]:
             return "-"
-        if not partial(t):
+        if not partial(m, d, t):
             return f"{cells[d][t]:.1f}"
         k = sources[t].get("seeds", {}).get((m, d), 0)
         return f"{cells[d][t]:.1f} (partial: {k} training seed{'s' if k != 1 else ''})"
@@ -115,7 +120,7 @@ def markdown(table: dict[str, Any]) -> str:
         for d in DEMOS:
             a = table["average"].get(m, {}).get(d)
             notes = [] if a is None or a[1] == len(tasks) else [f"{a[1]}/{len(tasks)} tasks"]
-            if a is not None and any(partial(t) for t in cells[d]):
+            if a is not None and any(partial(m, d, t) for t in cells[d]):
                 notes.append("partial")
             row.append("-" if a is None else f"{a[0]:.1f}" + (f" ({', '.join(notes)})" if notes else ""))
         paper = PAPER_AVERAGE.get(m)

@@ -272,6 +272,7 @@ def experiment_rows(evals: list[tuple[Any, dict[str, Any]]], common_seeds: bool 
         row = {"label": f"{v.label}: {v.names.get(method, LABELS.get(method, method))}", "method": method,
                "variant": v.label, "experiment": group[0][0].cfg.name, "split": splits.pop(), "max_steps": horizons.pop(),
                "mean": mean, "std": std, "per_train_seed": per_seed, "train_seeds": [r.train_seed for r, _ in group],
+               "planned_train_seeds": list(group[0][0].planned_seeds or [r.train_seed for r, _ in group]),
                "episodes": n_eps.pop(), "seeds": len(group),
                "steps_to_success": steps_to_success([s for s, _ in eps.values()], [n for _, n in eps.values()]),
                "policy": policy}

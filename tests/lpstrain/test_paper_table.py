@@ -61,6 +61,23 @@ def test_a_partial_table_says_how_many_runs_are_not_finished(tmp_path):
     assert bc[9] == "70.0 (2/4 tasks, partial)"
 
 
+def test_only_the_cells_with_fewer_training_seeds_than_planned_are_partial(tmp_path):
+    """Rows that record their grid's planned training seeds mark only their own cells partial: a
+    row that has all of them reads plain although the file lists other runs not finished."""
+    part = _results(tmp_path / "part.json", 0.9, 0.8, 0.85)
+    doc = json.loads(part.read_text())
+    doc.update(split="test", not_finished=["50 demos (x), training seed 1: bc not evaluated on test episodes yet"])
+    for r, seeds in zip(doc["rows"], ([0, 1, 2], [0, 1, 2], [0])):
+        r.update(train_seeds=seeds, planned_train_seeds=[0, 1, 2])
+    part.write_text(json.dumps(doc))
+    t = gather({"Lift": part, "Can": None, "Square": None, "Transport": None})
+    assert t["sources"]["Lift"]["partial"] == {("BC", "30 demos"): False, ("LPS-sim*", "30 demos"): False,
+                                               ("BC", "50 demos"): True}
+    bc = next(line for line in markdown(t).splitlines() if line.startswith("| BC |")).split(" | ")
+    assert bc[1] == "90.0" and bc[5] == "85.0 (partial: 1 training seed)"
+    assert bc[9:11] == ["90.0 (1/4 tasks)", "85.0 (1/4 tasks, partial)"]
+
+
 def test_the_default_lift_cells_are_the_protocols_table_and_say_so():
     """Without arguments Lift's cells come from the protocol's finished grid (test episodes, every
     (variant, training seed) run done), not from the grid before the protocol."""

@@ -357,6 +357,8 @@ def test_experiment_report_statistics(tmp_path):
     a = outcomes[1, "lps", 0][0] + outcomes[1, "lps", 0][1]
     b = outcomes[0, "bc", 0][0] + outcomes[0, "bc", 0][1]
     assert rows[2]["train_seeds"] == [0] and c["pairs"] == 10 and c["only_train_seeds"] == [0]
+    # each row records the training seeds its grid plans, so a reader tells a complete row from a partial one
+    assert rows[1]["train_seeds"] == rows[1]["planned_train_seeds"] == rows[2]["planned_train_seeds"] == [0, 1, 2]
     assert c["mcnemar_p"] == mcnemar_exact(a, b)["p"]
     assert rows[1]["vs_bc"]["pairs"] == 30 and "only_train_seeds" not in rows[1]["vs_bc"]
     md = (tmp_path / "exp3" / "results.md").read_text()
@@ -508,6 +510,7 @@ def test_finished_runs_table_while_a_grid_runs_on(tiny_experiment, tmp_path):
         doc = json.loads((out / "results.json").read_text())
         assert out.name == "experiment_partial"
         assert [r["method"] for r in doc["rows"]] == ["bc", "lps"] and doc["rows"][0]["train_seeds"] == [0]
+        assert doc["rows"][0]["planned_train_seeds"] == [0, 1]
         assert len(missing) == 1 and "training seed 1" in missing[0] and doc["not_finished"] == missing
         assert "Not finished yet" in (out / "results.md").read_text()
         after = sorted(p for p in (tmp_path / "runs").rglob("*") if "experiment_partial" not in p.parts)
