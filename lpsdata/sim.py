@@ -406,6 +406,83 @@ class SimEnv:
         self.reset(seed)
         return self.set_state(state)
 
+    # ------------------------------------------------------------------ lookahead
+    def _stateful_parts(self) -> list[Any]:
+        """The Python objects whose attributes a step reads and writes besides the MuJoCo data:
+        the robosuite env (its clock, ``done``, task bookkeeping such as PickPlace's
+        ``objects_in_bins``), each robot, its composite and part controllers (goals, reference
+        frames) and its gripper models (a gripper's ``current_action`` moves by a speed per step)."""
+        parts: list[Any] = [self.raw]
+        for robot in self.raw.robots:
+            cc = robot.composite_controller
+            parts += [robot, cc, *cc.part_controllers.values(), *robot.gripper.values()]
+        return parts
+
+    def snapshot(self) -> dict[str, Any]:
+        """Everything a step depends on, to come back to with :meth:`restore`: MuJoCo's whole
+        integration state (``mj_getState``: time, qpos, qvel, actuator activations, warm start,
+        controls, applied forces, mocap) and copies of the plain values (arrays, numbers, flags)
+        of :meth:`_stateful_parts`."""
+        import copy
+
+        m, d = self.raw.sim.model._model, self.raw.sim.data._data
+        spec = self._mujoco.mjtState.mjSTATE_INTEGRATION
+        physics = np.empty(self._mujoco.mj_stateSize(m, spec))
+        self._mujoco.mj_getState(m, d, physics, spec)
+        plain = (np.ndarray, np.generic, int, float, bool, str, type(None))
+
+        def keep(v: Any) -> bool:
+            return isinstance(v, plain) or (isinstance(v, dict) and all(isinstance(x, plain) for x in v.values()))
+
+        python = [{k: copy.deepcopy(v) for k, v in vars(o).items() if keep(v)} for o in self._stateful_parts()]
+        return {"physics": physics, "python": python, "t": self._t}
+
+    def restore(self, snap: dict[str, Any]) -> None:
+        """Come back to a :meth:`snapshot` of this env: the episode goes on as if nothing had
+        run since it was taken."""
+        import copy
+
+        m, d = self.raw.sim.model._model, self.raw.sim.data._data
+        self._mujoco.mj_setState(m, d, snap["physics"], self._mujoco.mjtState.mjSTATE_INTEGRATION)
+        self._mujoco.mj_forward(m, d)
+        for o, attrs in zip(self._stateful_parts(), snap["python"]):
+            for k, v in attrs.items():
+                setattr(o, k, copy.deepcopy(v))
+        self._t = snap["t"]
+        self._raw_obs = self.raw._get_observations(force_update=True)
+
+    def shaped_reward(self) -> float:
+        """The task's own dense reward at the current state (robosuite's ``reward_shaping``:
+        e.g. reaching, grasping, lifting and hovering stages for PickPlace; ``reward_scale``
+        when solved), whatever ``reward_shaping`` the env was built with."""
+        shaping = self.raw.reward_shaping
+        self.raw.reward_shaping = True
+        try:
+            return float(self.raw.reward(None))
+        finally:
+            self.raw.reward_shaping = shaping
+
+    def lookahead(self, actions: np.ndarray) -> dict[str, Any]:
+        """Execute ``actions`` ((h, 7 * arms)) from the current state without rendering, then come
+        back to it (:meth:`snapshot` / :meth:`restore`): ``{success, steps, reward}``, whether the
+        task succeeded within them, after how many actions (all of them if it did not) and the
+        :meth:`shaped_reward` where they stopped. The simulator's own foresight: an evaluation
+        upper bound for choosing among plans, not something a robot has."""
+        snap = self.snapshot()
+        try:
+            success, steps = False, 0
+            for a in np.asarray(actions, dtype=np.float64).reshape(len(actions), -1):
+                if a.shape[0] != self.raw.action_dim:
+                    raise LpsError(f"action has {a.shape[0]} dims, {self.task}/{self.robot} takes {self.raw.action_dim}")
+                self.raw.step(np.clip(a, -1.0, 1.0))
+                steps += 1
+                if self.success():
+                    success = True
+                    break
+            return {"success": success, "steps": steps, "reward": self.shaped_reward()}
+        finally:
+            self.restore(snap)
+
     def observe(self) -> dict[str, np.ndarray]:
         """The observation of the current state (without stepping; kinematics recomputed)."""
         self.raw.sim.forward()

@@ -7,7 +7,12 @@ Methods:
 * ``vanilla`` / ``bootstrap``: steering with the value ablations of those modes;
 * ``consensus``: the control without a world model or a value: of ``eval.num_plans`` sampled
   plans, the one nearest the others (:class:`lpstrain.steering.Consensus`), ``eval.execute_steps``
-  of it executed.
+  of it executed;
+* ``oracle``: the upper bound of choosing among the plans: each of ``eval.num_plans`` plans'
+  ``eval.execute_steps`` actions tried in the simulator itself and undone, the one that solves
+  the task soonest (else with the highest shaped reward) executed
+  (:class:`lpstrain.steering.Oracle`). It reads the simulator's state, so it runs its episodes
+  in one simulator (``eval.envs`` does not apply) and is a diagnostic, not a robot's method.
 
 The simulator is the same env factory that collected the target data
 (:func:`lpsdata.sim.make_env_from_dataset`), run for the task's standard evaluation horizon
@@ -56,7 +61,7 @@ from lpstrain.policy.rollout import BatchPlanner, job_threads, rollout_batched, 
 from lpstrain.report import write_results
 from lpstrain.runs import cached_result, checkpoint_digest, find_checkpoint, keep_result, resolve_device, seed_everything
 from lpstrain.significance import steps_to_success
-from lpstrain.steering import Consensus, Steering
+from lpstrain.steering import Consensus, Oracle, Steering
 from lpstrain.training import load_checkpoint, require_done, value_run_name
 
 SPLIT_SEED_BASE = {"dev": 2_000_000, "test": 3_000_000}
@@ -64,9 +69,11 @@ SPLIT_SEED_BASE = {"dev": 2_000_000, "test": 3_000_000}
 SEEDS_PER_STREAM = 1_000_000
 STEERING_METHODS = ("lps", "vanilla", "bootstrap")
 """The methods steered by a world model and a value (of the value mode of the same name)."""
-METHODS = ("bc", *STEERING_METHODS, "consensus")
+CHOICE_METHODS = ("consensus", "oracle")
+"""The methods that choose among the policy's plans without a world model or a value."""
+METHODS = ("bc", *STEERING_METHODS, *CHOICE_METHODS)
 STEERING_SETTINGS = {"num_plans", "execute_steps", "weighting", "score_discount", "filter"}  # BC ignores them
-CONSENSUS_SETTINGS = {"num_plans", "execute_steps"}  # of STEERING_SETTINGS, what consensus reads
+CHOICE_SETTINGS = {"num_plans", "execute_steps"}  # of STEERING_SETTINGS, what CHOICE_METHODS read
 
 
 def split_base_seed(split: str, seed: int) -> int:
@@ -131,21 +138,26 @@ def load_consensus(cfg, policy) -> Consensus:
     return Consensus(policy, num_plans=cfg.eval.num_plans, horizon=cfg.eval.execute_steps)
 
 
-def steering_planner(method: str, cfg, policy, device):
+def steering_planner(method: str, cfg, policy, device, env=None):
     """(planner, observer, reset, the cameras the observer reads on every frame) of a steering
-    method (or ``consensus``, which observes nothing) for :func:`rollout_policy`."""
+    method, or of a :data:`CHOICE_METHODS` one (which observe nothing; ``oracle`` tries its plans
+    in ``env``, the episodes' simulator), for :func:`rollout_policy`."""
     if method == "consensus":
-        return consensus_callbacks(load_consensus(cfg, policy))
+        return choice_callbacks(load_consensus(cfg, policy))
+    if method == "oracle":
+        if env is None:
+            raise LpsError("the oracle method needs the episodes' simulator (env)")
+        return choice_callbacks(Oracle(policy, env, num_plans=cfg.eval.num_plans, horizon=cfg.eval.execute_steps))
     return steering_callbacks(load_steering(method, cfg, policy, device))
 
 
-def consensus_callbacks(consensus: Consensus):
-    """(planner, observer, reset, observed cameras) of the ``consensus`` method for
+def choice_callbacks(chooser: Consensus | Oracle):
+    """(planner, observer, reset, observed cameras) of a :data:`CHOICE_METHODS` planner for
     :func:`rollout_policy`: it observes nothing between decisions."""
 
     def plan(history: dict[str, np.ndarray], gen: torch.Generator):
-        consensus.generator = gen
-        return consensus.plan(history)
+        chooser.generator = gen
+        return chooser.plan(history)
 
     return plan, None, None, None
 
@@ -206,6 +218,8 @@ def batch_planner(method: str, cfg, policy, device) -> BatchPlanner | None:
         return None
     if method == "consensus":
         return ConsensusBatchPlanner(load_consensus(cfg, policy))
+    if method == "oracle":
+        raise LpsError("the oracle method tries its plans in the episode's own simulator: it runs with eval.envs=1")
     return SteeringBatchPlanner(load_steering(method, cfg, policy, device))
 
 
@@ -222,7 +236,7 @@ def job_key(cfg, method: str, checkpoints: dict[str, Path]) -> dict[str, Any]:
     where they lie: a copied or moved run (or store) reuses its results."""
     import dataclasses
 
-    ignored = {"bc": STEERING_SETTINGS, "consensus": STEERING_SETTINGS - CONSENSUS_SETTINGS}.get(method, set())
+    ignored = {"bc": STEERING_SETTINGS, **{m: STEERING_SETTINGS - CHOICE_SETTINGS for m in CHOICE_METHODS}}.get(method, set())
     skip = {"methods", "seeds", "workers", "envs"} | ignored
     settings = {k: v for k, v in dataclasses.asdict(cfg.eval).items() if k not in skip}
     ckpts = {stage: checkpoint_digest(ckpt) for stage, ckpt in checkpoints.items()}
@@ -270,7 +284,7 @@ def _run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int 
     # the scene is built from the episodes' base seed, not the training seed: every training
     # seed and method meets the same episodes
     make = functools.partial(make_env_from_dataset, target_spec(cfg), seed=base, cameras=cams, horizon=ec.max_steps)
-    envs = min(ec.envs, ec.episodes)
+    envs = 1 if method == "oracle" else min(ec.envs, ec.episodes)  # the oracle reads its episode's simulator
     if envs > 1:
         with _job_pool(make, envs, pools) as pool:
             seed_everything(seed)
@@ -281,7 +295,7 @@ def _run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int 
     try:
         seed_everything(seed)
         planner, observer, reset, observed = ((None, None, None, None) if method == "bc"
-                                              else steering_planner(method, cfg, policy, device))
+                                              else steering_planner(method, cfg, policy, device, env))
         return rollout_policy(policy, env, ec.episodes, seed=base, max_steps=ec.max_steps,
                               video_dir=video_dir, videos=ec.videos, planner=planner, observer=observer, on_reset=reset,
                               desc=desc, position=position, observer_cameras=observed)

@@ -24,7 +24,7 @@ from lpstrain.significance import bootstrap_mean, mcnemar_exact, mean_std, paire
 from lpstrain.training import value_run_name
 
 LABELS = {"bc": "BC (Diffusion Policy)", "lps": "LPS", "vanilla": "LPS, vanilla value", "bootstrap": "LPS, bootstrap value",
-          "consensus": "Consensus of the plans (no value)"}
+          "consensus": "Consensus of the plans (no value)", "oracle": "Oracle choice (simulator lookahead)"}
 VALUE_DIAGNOSTICS = ("value/cos_sim", "value/penalty", "value/return_expert", "value/return_policy")
 """Keys of the value stage's metrics.jsonl whose final values the report shows (when logged)."""
 BOOTSTRAP_RESAMPLES = 10000

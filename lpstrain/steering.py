@@ -15,7 +15,10 @@ One decision (:meth:`Steering.plan`):
 5. the best plan is returned (with every score) and executed open-loop for ``h`` steps.
 
 :class:`Consensus` is the control without a world model or a value: the same ``B`` plans, the
-one nearest the others chosen.
+one nearest the others chosen. :class:`Oracle` is the upper bound: the same ``B`` plans, each
+executed in the simulator itself and undone (:meth:`lpsdata.sim.SimEnv.lookahead`), the one
+that does best there chosen. It needs the simulator's state, so it measures how much choosing
+among the policy's plans can gain at all, not a method for a robot.
 """
 
 from __future__ import annotations
@@ -243,3 +246,33 @@ class Consensus:
         """One decision per observation history, every ``N x B`` plan sampled in one policy call."""
         plans = sample_plans(self.policy, obs, generators, self.num_plans, self.horizon, self.policy.device)
         return decisions(plans, consensus_scores(plans.float()))
+
+
+def lookahead_scores(env, plans: Tensor) -> Tensor:
+    """(B, h, A) plans of one decision -> (B,): each plan executed from ``env``'s current state
+    and undone (:meth:`lpsdata.sim.SimEnv.lookahead`). A plan that solves the task scores
+    ``2 - steps / h`` (sooner is higher); one that does not, the task's shaped reward where it
+    ends (below the task's ``reward_scale``, 1, for every task here: below any solving plan)."""
+    scores = []
+    for plan in plans.float().cpu().numpy():
+        r = env.lookahead(plan)
+        scores.append(2.0 - r["steps"] / len(plan) if r["success"] else min(r["reward"], 1.0))
+    return torch.tensor(scores, dtype=torch.float32)
+
+
+class Oracle:
+    """Best-of-B by the simulator's own foresight (the ``oracle`` evaluation method): of
+    ``num_plans`` plans the policy samples, the one whose first ``horizon`` actions do best when
+    executed in ``env`` from its current state (:func:`lookahead_scores`), then executed for
+    real. An upper bound for any value that steers with ``horizon``-step plans, bounded in turn
+    by how far the shaped reward sees; it reads the simulator's state, which no robot has."""
+
+    def __init__(self, policy, env, num_plans: int = 64, horizon: int = 16, generator: torch.Generator | None = None):
+        check_horizon(horizon, policy)
+        self.policy, self.env, self.num_plans, self.horizon, self.generator = policy, env, num_plans, horizon, generator
+
+    @torch.no_grad()
+    def plan(self, obs: dict[str, np.ndarray | Tensor]) -> Decision:
+        """``obs``: the policy's observation history of ``env``'s episode, as :meth:`Steering.plan` takes it."""
+        plans = sample_plans(self.policy, [obs], [self.generator], self.num_plans, self.horizon, self.policy.device)
+        return decisions(plans, lookahead_scores(self.env, plans[0])[None])[0]

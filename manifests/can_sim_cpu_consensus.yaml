@@ -1,19 +1,23 @@
-# A control for steering, on dev episodes: the consensus of the plans. On Can's demo frames
-# (benchmarks/steering_choice.py, 30 demos, training seeds 0 and 1, 166 decisions of 16 plans)
-# the value's chosen plan is 1.33x / 1.24x the average plan's distance from the demo's actions:
-# it pulls away from the expert. The plan nearest the other plans (lpstrain.steering.Consensus:
-# no world model, no value) is 0.83x / 0.84x. So, in closed loop on the same 50 dev episodes at
-# Can's horizon, per training seed: BC (the policy alone), consensus (16 plans, the one nearest
-# the others, 8 steps of it executed: the grid's planner settings) and LPS-sim* (the grid's
-# value). A value worth its imagination beats consensus; if consensus beats BC, choosing among
-# the policy's plans can help and what fails is the value's choice.
+# Controls for steering, on dev episodes: the consensus of the plans, and the oracle. On Can's
+# demo frames (benchmarks/steering_choice.py, 30 demos, training seeds 0 and 1, 166 decisions of
+# 16 plans) the value's chosen plan is 1.33x / 1.24x the average plan's distance from the demo's
+# actions: it pulls away from the expert. The plan nearest the other plans
+# (lpstrain.steering.Consensus: no world model, no value) is 0.83x / 0.84x. So, in closed loop on
+# the same 50 dev episodes at Can's horizon, per training seed: BC (the policy alone), consensus
+# (16 plans, the one nearest the others, 8 steps of it executed: the grid's planner settings),
+# LPS-sim* (the grid's value) and the oracle (the same 16 plans, each one's 8 steps tried in the
+# simulator itself and undone, the one that solves the task soonest, else with the highest shaped
+# reward, executed: lpstrain.steering.Oracle). A value worth its imagination beats consensus; the
+# oracle is what choosing among the policy's 8-step plans can gain at all, with perfect foresight
+# of 8 steps and the task's shaped reward as the value.
 #
 #   lps experiment manifests/can_sim_cpu_consensus.yaml
 #
 # Reuses the 30-demo runs of `lps experiment manifests/can_sim_cpu.yaml` (the same settings:
 # its pretraining, policies, world models and values); every evaluation here is on dev episodes,
 # in runs/can_sim_cpu_consensus/eval/, never in the grid's test evaluations. Cost on two cores,
-# with those runs done: per training seed BC ~5 min, consensus ~7 min, LPS-sim* ~9 min.
+# with those runs done: per training seed BC ~5 min, consensus ~7 min, LPS-sim* ~9 min; the
+# oracle runs in one simulator (16 x 8 simulator steps a decision), ~35 min of one core.
 name: can_sim_cpu_consensus
 store: data/can_sim.zarr
 preset: small
@@ -96,5 +100,5 @@ grid:
   - label: "30 demos"
     set: ["name=can_sim_cpu_30", "data.target_episodes=30", "stage_dirs.pretrain=runs/can_sim_cpu/pretrain",
           "stage_dirs.eval=runs/can_sim_cpu_consensus/eval"]
-    methods: [bc, consensus, lps]
-    names: {consensus: "Consensus of 16 plans", lps: "LPS-sim*"}
+    methods: [bc, consensus, lps, oracle]
+    names: {consensus: "Consensus of 16 plans", lps: "LPS-sim*", oracle: "Oracle of 16 plans (simulator lookahead)"}

@@ -140,6 +140,49 @@ def test_cull_outside_view_keeps_exactly_the_spheres_that_reach_into_the_frustum
     assert kept == sum(drawn)
 
 
+def test_lookahead_tries_actions_and_leaves_the_episode_as_it_was(panda_env):
+    """SimEnv.lookahead: actions tried from the current state and undone, MuJoCo's and robosuite's
+    own state alike (gripper speed, controller goals, clocks): the episode goes on exactly as a
+    twin's that never looked ahead. It reports the task's success within the actions (an
+    expert's last actions solve Lift) and the shaped reward where they stop."""
+    from lpsdata.experts import make_expert, run_episode
+    from lpsdata.sim import make_env
+
+    twin = make_env("Panda", "Lift", cameras=CAMS, image_size=32, seed=0)
+    try:
+        rng = np.random.default_rng(0)
+        panda_env.reset(seed=5)
+        twin.reset(seed=5)
+        for t in range(40):
+            if t % 8 == 0:
+                tried = panda_env.lookahead(rng.uniform(-1, 1, (8, 7)))
+                assert tried["success"] is False and tried["steps"] == 8 and 0 <= tried["reward"] < 1
+            a = rng.uniform(-1, 1, 7)
+            obs, _, _, _ = panda_env.step(a)
+            ref, _, _, _ = twin.step(a)
+            np.testing.assert_array_equal(panda_env.get_state(), twin.get_state())
+            np.testing.assert_array_equal(obs["image_agentview"], ref["image_agentview"])
+            np.testing.assert_array_equal(obs["proprio"], ref["proprio"])
+        assert panda_env.timestep == twin.timestep == panda_env.raw.timestep == 40
+    finally:
+        twin.close()
+    # an expert's episode, 10 actions before it first succeeds: its next actions solve the task
+    run = run_episode(panda_env, make_expert(panda_env, np.random.default_rng(0)), seed=11, record=True)
+    start = int(np.argmax(run["success_t"])) + 1 - 10
+    assert run["success"] and start > 0
+    panda_env.reset(seed=11)
+    for a in run["action"][:start]:
+        panda_env.step(a)
+    before = panda_env.get_state()
+    tried = panda_env.lookahead(run["action"][start: start + 16])
+    assert tried["success"] is True and tried["steps"] == 10 and not panda_env.success()
+    np.testing.assert_array_equal(panda_env.get_state(), before)
+    assert panda_env.lookahead(run["action"][start: start + 9])["success"] is False
+    with pytest.raises(LpsError, match="action has 3 dims"):
+        panda_env.lookahead(np.zeros((2, 3)))
+    np.testing.assert_array_equal(panda_env.get_state(), before)
+
+
 def test_experts_are_diverse(panda_env):
     """Two seeds give different paths and lengths (not one memorized trajectory)."""
     from lpsdata.experts import make_expert, run_episode

@@ -14,7 +14,7 @@ from lpsdata.errors import LpsError
 from lpsdata.sim import EnvPool, make_env
 from lpsdata.stats import Normalizer
 from lpstrain.config import load_config
-from lpstrain.evaluate import ConsensusBatchPlanner, SteeringBatchPlanner, consensus_callbacks, steering_callbacks
+from lpstrain.evaluate import ConsensusBatchPlanner, SteeringBatchPlanner, choice_callbacks, steering_callbacks
 from lpstrain.policy.model import DiffusionPolicy
 from lpstrain.policy.rollout import BatchPlanner, policy_planner, rollout_batched, rollout_policy
 from lpstrain.steering import Consensus, Steering, consensus_scores
@@ -80,7 +80,7 @@ def sequential(env, policy, steering=None):
     if steering is None:
         plan, observe, reset, cams = policy_planner(policy), None, None, None
     elif isinstance(steering, Consensus):
-        plan, observe, reset, cams = consensus_callbacks(steering)
+        plan, observe, reset, cams = choice_callbacks(steering)
     else:
         plan, observe, reset, cams = steering_callbacks(steering)
 

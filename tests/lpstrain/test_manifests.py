@@ -190,8 +190,8 @@ def test_the_can_value_grid_steers_the_can_table_runs_on_dev_episodes_only():
 
 def test_the_can_consensus_grid_evaluates_the_can_table_runs_on_dev_episodes_only():
     """can_sim_cpu_consensus.yaml: the 30-demo row of can_sim_cpu.yaml (its pretraining, policies,
-    world models and values, the same settings and training seeds), evaluated with BC, consensus
-    and LPS-sim* on dev episodes, in an evaluation directory of its own."""
+    world models and values, the same settings and training seeds), evaluated with BC, consensus,
+    LPS-sim* and the oracle on dev episodes, in an evaluation directory of its own."""
     root = MANIFESTS[0].parent
     table = load_config(root / "can_sim_cpu.yaml")
     row30 = next(load_config(root / "can_sim_cpu.yaml", v.set) for v in table.grid
@@ -200,7 +200,7 @@ def test_the_can_consensus_grid_evaluates_the_can_table_runs_on_dev_episodes_onl
     grid = load_config(root / "can_sim_cpu_consensus.yaml")
     assert grid.train_seeds == table.train_seeds
     (variant,) = grid.grid
-    assert variant.methods == ["bc", "consensus", "lps"]
+    assert variant.methods == ["bc", "consensus", "lps", "oracle"]
     cfg = load_config(root / "can_sim_cpu_consensus.yaml", variant.set)
     assert cfg.eval.split == "dev" and row30.eval.split == "test"
     assert str(cfg.run_dir("eval")) not in table_evals

@@ -8,6 +8,8 @@ import json
 import pytest
 import torch
 
+from lpsdata.errors import LpsError
+
 pytestmark = pytest.mark.sim
 
 
@@ -333,3 +335,35 @@ def test_consensus_evaluates_from_the_policy_alone(tmp_path, quickstart):
     assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "one" / "per_seed").iterdir()} == before
     cfg.eval.envs = 2
     assert ev.evaluate(cfg, tmp_path / "two")["methods"] == one["methods"]
+
+
+def test_the_oracle_tries_every_plan_in_the_episodes_own_simulator(tmp_path, quickstart, monkeypatch):
+    """eval.methods=[oracle]: from the policy alone; each decision tries eval.num_plans plans'
+    eval.execute_steps actions in the episode's simulator (SimEnv.lookahead) before executing
+    one; it runs in one simulator whatever eval.envs says, and its results depend on the policy
+    and on num_plans / execute_steps only."""
+    import math
+
+    import lpstrain.evaluate as ev
+    from lpsdata.sim import SimEnv
+    from lpstrain.config import load_config
+    from lpstrain.experiment import stages_for
+
+    assert stages_for(["bc", "oracle"], True) == ["policy", "select"]
+    root, _, _ = quickstart
+    qs = root / "qs" / "runs" / "qs"
+    cfg = load_config(root / "tiny.yaml", [f"store={root / 'qs' / 'store.zarr'}", f"runs_dir={tmp_path / 'runs'}",
+                                            "name=oracle", f"stage_dirs.policy={qs / 'policy'}",
+                                            "eval.methods=[oracle]", "eval.episodes=2", "eval.videos=0", "eval.envs=2"])
+    tried = []
+    lookahead = SimEnv.lookahead
+    monkeypatch.setattr(SimEnv, "lookahead", lambda self, actions: tried.append(len(actions)) or lookahead(self, actions))
+    res = ev.evaluate(cfg, tmp_path / "one")
+    r = res["methods"]["oracle"]["per_seed"]["0"]
+    assert r["episodes"] == 2 and all(1 <= n <= 12 for n in r["lengths"])
+    decisions = sum(math.ceil(n / cfg.eval.execute_steps) for n in r["lengths"])
+    assert len(tried) == cfg.eval.num_plans * decisions and set(tried) == {cfg.eval.execute_steps}
+    kept = json.loads((tmp_path / "one" / "per_seed" / "oracle_seed0.json").read_text())
+    assert set(kept["key"]["checkpoints"]) == {"policy"} and "weighting" not in kept["key"]["settings"]
+    with pytest.raises(LpsError, match="eval.envs=1"):
+        ev.batch_planner("oracle", cfg, None, "cpu")

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from lpsdata.stats import Normalizer
-from lpstrain.steering import Consensus, Steering, consensus_scores, plan_weights
+from lpstrain.steering import Consensus, Oracle, Steering, consensus_scores, lookahead_scores, plan_weights
 from lpstrain.world_model.config import PRESETS, WorldModelConfig
 from lpstrain.world_model.model import WorldModel
 
@@ -106,6 +106,45 @@ def test_consensus_executes_the_plan_nearest_the_others_without_a_world_model():
     np.testing.assert_allclose(d.scores, consensus_scores(plans[:, :h]).numpy(), atol=1e-6)
     with pytest.raises(ValueError, match="plan length 8"):
         Consensus(policy, num_plans=B, horizon=9)
+
+
+class LookaheadEnv:
+    """A simulator stand-in for the oracle: a plan "solves the task" once its first action
+    dimension's running sum passes 1; the shaped reward is that sum (below 1)."""
+
+    def __init__(self):
+        self.tried: list[np.ndarray] = []
+
+    def lookahead(self, actions):
+        self.tried.append(np.array(actions))
+        total = np.cumsum(actions[:, 0])
+        hit = np.flatnonzero(total > 1.0)
+        if len(hit):
+            return {"success": True, "steps": int(hit[0]) + 1, "reward": 1.0}
+        return {"success": False, "steps": len(actions), "reward": float(min(total[-1], 0.99))}
+
+
+def test_the_oracle_executes_the_plan_that_does_best_in_the_simulator():
+    """Oracle: every plan's executed actions tried in the env; a plan that solves the task beats
+    any that does not and the sooner the better; otherwise the higher shaped reward."""
+    B, h = 4, 4
+    plans = torch.zeros(B, 8, 3)
+    plans[0, :, 0] = 0.2  # shaped reward 0.8, not solved in 4 steps
+    plans[1, :, 0] = 0.3  # solves at step 4
+    plans[2, :, 0] = 0.6  # solves at step 2: the best
+    plans[3, :, 0] = -0.5
+    plans[2, 4:, 0] = -9.0  # actions beyond the executed ones are not tried
+    env = LookaheadEnv()
+    policy = FixedPlans(plans)
+    oracle = Oracle(policy, env, num_plans=B, horizon=h)
+    d = oracle.plan({"image_agentview": np.zeros((2, 32, 32, 3), np.uint8)})
+    assert policy.calls == [B] and len(env.tried) == B and all(t.shape == (h, 3) for t in env.tried)
+    assert d.best == 2
+    np.testing.assert_allclose(d.plan, plans[2, :h].numpy())
+    np.testing.assert_allclose(d.scores, [0.8, 2 - 4 / 4, 2 - 2 / 4, -2.0], atol=1e-6)
+    np.testing.assert_allclose(lookahead_scores(env, plans[:, :h]).numpy(), d.scores)
+    with pytest.raises(ValueError, match="plan length 8"):
+        Oracle(policy, env, num_plans=B, horizon=9)
 
 
 def test_context_filtering_starts_from_the_last_frames_only():
