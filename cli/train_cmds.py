@@ -97,7 +97,8 @@ def eval_cmd(
         "bound of choosing among plans, a diagnostic; it runs with envs=1). "
         "split=dev (the default) or split=test (frozen episodes, for reported tables only). "
         "Finished (method, seed) results are reused; workers=N runs N (method, seed) jobs at a time; envs=N (default 4) runs "
-        "each job's episodes in N simulator processes with the policy batched across them (the same results; "
+        "each job's episodes in N simulator processes with the policy batched across them (the same episodes "
+        "up to float rounding, which long episodes can amplify: keep one N for a table; "
         "a job then takes N + 1 processes, so keep workers * (envs + 1) near what the cores can run).",
     ),
     show: bool = typer.Option(False, "--print-config", help=PRINT_CONFIG_HELP),

@@ -38,7 +38,15 @@ baseline's rollouts: steering methods only swap in their planner and observer. W
 ``eval.envs`` N > 1 a job's episodes run in N simulator processes side by side
 (:func:`lpstrain.policy.rollout.rollout_batched`), each decision batched over the envs that
 wait for one (steering: :meth:`lpstrain.steering.Steering.plan_many`); every episode keeps its
-seed, noise stream and history, so results (and ``per_seed`` reuse) do not depend on N.
+seed, noise stream and history. A decision batched over N envs gives the plans one env would
+get up to float rounding (about 1e-6: the matrix products' blocking follows the batch), and over
+a long episode with contacts that can grow into another trajectory: Can's horizon of 400 steps,
+the 30-demo policy and value of training seed 0, dev episode 1 took 173 steps at N = 1, 156 at
+N = 2 and 164 at N = 4 (each a success; the short episodes of the tests are equal step for step).
+So N changes single episodes, not what they estimate: every method meets the same reset seeds
+(the pairing is by reset seed), and a grid keeps one N for all its rows. For one N (and one kind
+of CPU) the episodes are the same from run to run. ``per_seed`` results are reused whatever N
+made them; each records its N (``sources.envs``).
 ``eval.workers`` runs that many jobs at a time, each with its own envs; one at a time, the jobs
 share one set of simulator processes, each job's envs rebuilt in them
 (:meth:`lpsdata.sim.EnvPool.rebuild`), not started again.
@@ -247,7 +255,8 @@ def run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int |
             threads: int | None = None, pools: dict[int, EnvPool] | None = None) -> dict[str, Any]:
     """The episodes of one method at one evaluation seed: in a simulator of its own, or with
     ``eval.envs`` > 1 in that many simulator processes with the policy (and the steering
-    planner) batched across them in this process (the same episodes and results). ``threads``:
+    planner) batched across them in this process (the same episodes up to float rounding, see
+    the module docstring). ``threads``:
     the torch threads of this process while the job runs. ``pools``: simulator processes kept
     from job to job (``{size: pool}``, filled here, closed by the caller), rebuilt with this
     job's envs instead of started again."""
@@ -345,7 +354,8 @@ def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> di
         return out_dir / "videos" / f"{method}_seed{seed}" if seed == ec.seeds[0] and ec.videos else None
 
     def keep(method: str, seed: int, key: dict[str, Any], res: dict[str, Any]) -> None:
-        keep_result(cache / f"{method}_seed{seed}.json", key, res, sources[method])
+        envs = 1 if method == "oracle" else min(ec.envs, ec.episodes)  # as _run_job runs it
+        keep_result(cache / f"{method}_seed{seed}.json", key, res, {**sources[method], "envs": envs})
         done[method, seed] = res
 
     workers = min(ec.workers, len(todo))

@@ -114,7 +114,9 @@ class EvalConfig:
     job's process; 1: one env, in the job's process. A job then uses ``envs + 1`` processes (a
     simulator process holds about 1 GB), ``workers * (envs + 1)`` in all: with envs > 1, one
     worker already keeps 2 cores busy. 4 did the least work per episode on 2 cores
-    (``benchmarks/eval_speed.py``). Results do not depend on it."""
+    (``benchmarks/eval_speed.py``). Single long episodes can differ with it (a decision batched
+    over N envs equals one env's to float rounding, which contacts can amplify), not what they
+    estimate: keep one value for every row of a table (:mod:`lpstrain.evaluate`)."""
 
     def __post_init__(self) -> None:
         positive(self, "episodes", "num_plans", "execute_steps", "max_steps", "workers", "envs")

@@ -335,6 +335,9 @@ def test_consensus_evaluates_from_the_policy_alone(tmp_path, quickstart):
     assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "one" / "per_seed").iterdir()} == before
     cfg.eval.envs = 2
     assert ev.evaluate(cfg, tmp_path / "two")["methods"] == one["methods"]
+    # each kept result records how many simulator processes made it
+    assert kept["sources"]["envs"] == 1
+    assert json.loads((tmp_path / "two" / "per_seed" / "consensus_seed0.json").read_text())["sources"]["envs"] == 2
 
 
 def test_the_oracle_tries_every_plan_in_the_episodes_own_simulator(tmp_path, quickstart, monkeypatch):
@@ -365,5 +368,6 @@ def test_the_oracle_tries_every_plan_in_the_episodes_own_simulator(tmp_path, qui
     assert len(tried) == cfg.eval.num_plans * decisions and set(tried) == {cfg.eval.execute_steps}
     kept = json.loads((tmp_path / "one" / "per_seed" / "oracle_seed0.json").read_text())
     assert set(kept["key"]["checkpoints"]) == {"policy"} and "weighting" not in kept["key"]["settings"]
+    assert kept["sources"]["envs"] == 1  # eval.envs=2 asked for, one simulator used
     with pytest.raises(LpsError, match="eval.envs=1"):
         ev.batch_planner("oracle", cfg, None, "cpu")

@@ -176,3 +176,31 @@ def test_context_filtering_starts_from_the_last_frames_only():
     ctx.reset()
     with np.testing.assert_raises(RuntimeError):
         ctx.plan(obs)
+
+
+def test_steering_regret_compares_each_rule_with_the_simulators_ranking():
+    """benchmarks/steering_regret.py's summary: agreement with the simulator's best plans (ties
+    count), the simulator's score of each rule's pick, the mean rank correlation over decisions
+    the simulator tells apart, and the share of decisions some plan solves."""
+    from benchmarks.steering_regret import _spearman, summarize
+
+    records = [
+        # the simulator: plan 2 solves the task; the value picks it, consensus picks plan 0
+        {"lookahead": [0.1, 0.2, 1.5, 0.3], "value": [0.0, 1.0, 2.0, 3.0 - 1.5], "consensus": [4.0, 3.0, 2.0, 1.0]},
+        # every plan alike to the simulator: any pick agrees, no rank correlation
+        {"lookahead": [0.4, 0.4, 0.4, 0.4], "value": [1.0, 0.0, 0.0, 0.0], "consensus": [0.0, 0.0, 0.0, 1.0]},
+    ]
+    s = summarize(records)
+    assert s["decisions"] == 2 and s["solvable"] == 0.5
+    assert s["chance"] == pytest.approx((1 / 4 + 1) / 2)
+    assert s["lookahead_best"] == pytest.approx((1.5 + 0.4) / 2)
+    assert s["lookahead_mean_plan"] == pytest.approx((2.1 / 4 + 0.4) / 2)
+    assert s["value"]["agree"] == 1.0 and s["consensus"]["agree"] == 0.5
+    assert s["value"]["lookahead_of_pick"] == pytest.approx((1.5 + 0.4) / 2)
+    assert s["consensus"]["lookahead_of_pick"] == pytest.approx((0.1 + 0.4) / 2)
+    assert s["value"]["spearman_decisions"] == 1
+    assert s["value"]["spearman"] == pytest.approx(_spearman(np.array([0, 1, 2, 1.5]), np.array([0.1, 0.2, 1.5, 0.3])))
+    assert s["consensus"]["spearman"] == pytest.approx(-0.8)
+    # ties share their average rank; a constant side has no correlation
+    assert _spearman(np.array([1.0, 1.0, 2.0]), np.array([0.0, 0.0, 5.0])) == pytest.approx(1.0)
+    assert _spearman(np.array([1.0, 1.0]), np.array([0.0, 1.0])) is None
