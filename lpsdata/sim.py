@@ -466,8 +466,8 @@ class SimEnv:
         """Execute ``actions`` ((h, 7 * arms)) from the current state without rendering, then come
         back to it (:meth:`snapshot` / :meth:`restore`): ``{success, steps, reward}``, whether the
         task succeeded within them, after how many actions (all of them if it did not) and the
-        :meth:`shaped_reward` where they stopped. The simulator's own foresight: an evaluation
-        upper bound for choosing among plans, not something a robot has."""
+        :meth:`shaped_reward` where they stopped. The simulator's own foresight, for evaluation
+        diagnostics: not something a robot has."""
         snap = self.snapshot()
         try:
             success, steps = False, 0

@@ -8,9 +8,9 @@ Methods:
 * ``consensus``: the control without a world model or a value: of ``eval.num_plans`` sampled
   plans, the one nearest the others (:class:`lpstrain.steering.Consensus`), ``eval.execute_steps``
   of it executed;
-* ``oracle``: the upper bound of choosing among the plans: each of ``eval.num_plans`` plans'
-  ``eval.execute_steps`` actions tried in the simulator itself and undone, the one that solves
-  the task soonest (else with the highest shaped reward) executed
+* ``oracle``: steering with perfect foresight of the executed steps: each of ``eval.num_plans``
+  plans' ``eval.execute_steps`` actions tried in the simulator itself and undone, the one that
+  solves the task soonest (else with the highest shaped reward where it ends) executed
   (:class:`lpstrain.steering.Oracle`). It reads the simulator's state, so it runs its episodes
   in one simulator (``eval.envs`` does not apply) and is a diagnostic, not a robot's method.
 

@@ -15,10 +15,13 @@ One decision (:meth:`Steering.plan`):
 5. the best plan is returned (with every score) and executed open-loop for ``h`` steps.
 
 :class:`Consensus` is the control without a world model or a value: the same ``B`` plans, the
-one nearest the others chosen. :class:`Oracle` is the upper bound: the same ``B`` plans, each
-executed in the simulator itself and undone (:meth:`lpsdata.sim.SimEnv.lookahead`), the one
-that does best there chosen. It needs the simulator's state, so it measures how much choosing
-among the policy's plans can gain at all, not a method for a robot.
+one nearest the others chosen. :class:`Oracle` is steering with perfect
+foresight: the same ``B`` plans, each executed in the simulator itself and undone
+(:meth:`lpsdata.sim.SimEnv.lookahead`), the one that does best there by the task's own shaped
+reward chosen: a perfect world model of the executed steps with the task's staged progress as
+its value. It needs the simulator's state: a diagnostic, not a method for a robot. It is not an
+upper bound for a value that looks past the plan's end (the shaped reward sees only progress
+made within it).
 """
 
 from __future__ import annotations
@@ -264,8 +267,9 @@ class Oracle:
     """Best-of-B by the simulator's own foresight (the ``oracle`` evaluation method): of
     ``num_plans`` plans the policy samples, the one whose first ``horizon`` actions do best when
     executed in ``env`` from its current state (:func:`lookahead_scores`), then executed for
-    real. An upper bound for any value that steers with ``horizon``-step plans, bounded in turn
-    by how far the shaped reward sees; it reads the simulator's state, which no robot has."""
+    real: a perfect world model of those steps, the task's shaped reward as the value (myopic: it
+    sees the progress a plan makes within its steps, not what it sets up). It reads the
+    simulator's state, which no robot has."""
 
     def __init__(self, policy, env, num_plans: int = 64, horizon: int = 16, generator: torch.Generator | None = None):
         check_horizon(horizon, policy)

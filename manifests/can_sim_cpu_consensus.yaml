@@ -8,8 +8,8 @@
 # LPS-sim* (the grid's value) and the oracle (the same 16 plans, each one's 8 steps tried in the
 # simulator itself and undone, the one that solves the task soonest, else with the highest shaped
 # reward, executed: lpstrain.steering.Oracle). A value worth its imagination beats consensus; the
-# oracle is what choosing among the policy's 8-step plans can gain at all, with perfect foresight
-# of 8 steps and the task's shaped reward as the value.
+# oracle is LPS with a perfect world model of the 8 executed steps and the task's shaped reward
+# (its staged progress: reach, grasp, lift, hover) as the value.
 #
 #   lps experiment manifests/can_sim_cpu_consensus.yaml
 #

@@ -78,8 +78,9 @@ class EvalConfig:
     """Methods to evaluate: ``bc`` (the policy alone), ``lps`` and its value ablations
     (``vanilla``, ``bootstrap``), ``consensus`` (of ``num_plans`` sampled plans the one
     nearest the others: best-of-B with no world model or value, a control for steering) and
-    ``oracle`` (of ``num_plans`` plans the one that does best when tried in the simulator
-    itself: the upper bound of choosing among plans, a diagnostic that reads the simulator)."""
+    ``oracle`` (of ``num_plans`` plans the one that does best by the task's shaped reward when
+    tried in the simulator itself: perfect foresight of the executed steps, a diagnostic that
+    reads the simulator)."""
     episodes: int = 50
     """Episodes per method and seed."""
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
