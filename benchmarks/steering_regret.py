@@ -13,7 +13,9 @@ over the decisions:
   the average plan's (a random pick: BC's one sample is such a plan);
 * ``spearman``: the rank correlation of a rule's scores with the simulator's, per decision
   (decisions where the simulator scores every plan alike left out);
-* ``solvable``: decisions where some plan solves the task within its executed steps.
+* ``solvable``: decisions where some plan solves the task within its executed steps, and on
+  those how often a rule's pick is one that solves it (``solves_when_solvable``; random:
+  ``chance_when_solvable``).
 
     python benchmarks/steering_regret.py manifests/can_sim_cpu_consensus.yaml --train-seed 0 \\
         [--variant 0] [--episodes 25] [--eval-seed 0] [--out F]
@@ -61,13 +63,17 @@ def summarize(records: list[dict]) -> dict:
            "chance": float(np.mean([len(b) / len(s) for b, s in zip(best, look)])) if look else None,
            "lookahead_best": float(np.mean([s.max() for s in look])) if look else None,
            "lookahead_mean_plan": float(np.mean([s.mean() for s in look])) if look else None}
+    solvable = [i for i, s in enumerate(look) if s.max() > 1.0]
+    out["chance_when_solvable"] = float(np.mean([np.mean(look[i] > 1.0) for i in solvable])) if solvable else None
     for rule in ("value", "consensus"):
         picks = [int(np.argmax(r[rule])) for r in records]
         rhos = [_spearman(np.asarray(r[rule]), s) for r, s in zip(records, look)]
         rhos = [x for x in rhos if x is not None]
         out[rule] = {"agree": float(np.mean([p in b for p, b in zip(picks, best)])) if picks else None,
                      "lookahead_of_pick": float(np.mean([s[p] for p, s in zip(picks, look)])) if picks else None,
-                     "spearman": float(np.mean(rhos)) if rhos else None, "spearman_decisions": len(rhos)}
+                     "spearman": float(np.mean(rhos)) if rhos else None, "spearman_decisions": len(rhos),
+                     "solves_when_solvable": float(np.mean([look[i][picks[i]] > 1.0 for i in solvable]))
+                     if solvable else None}
     return out
 
 

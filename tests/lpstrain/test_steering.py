@@ -201,6 +201,9 @@ def test_steering_regret_compares_each_rule_with_the_simulators_ranking():
     assert s["value"]["spearman_decisions"] == 1
     assert s["value"]["spearman"] == pytest.approx(_spearman(np.array([0, 1, 2, 1.5]), np.array([0.1, 0.2, 1.5, 0.3])))
     assert s["consensus"]["spearman"] == pytest.approx(-0.8)
+    # on the decisions some plan solves: whether the pick solves it, against a random pick's odds
+    assert s["chance_when_solvable"] == pytest.approx(1 / 4)
+    assert s["value"]["solves_when_solvable"] == 1.0 and s["consensus"]["solves_when_solvable"] == 0.0
     # ties share their average rank; a constant side has no correlation
     assert _spearman(np.array([1.0, 1.0, 2.0]), np.array([0.0, 0.0, 5.0])) == pytest.approx(1.0)
     assert _spearman(np.array([1.0, 1.0]), np.array([0.0, 1.0])) is None
