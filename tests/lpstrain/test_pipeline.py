@@ -371,3 +371,27 @@ def test_the_oracle_tries_every_plan_in_the_episodes_own_simulator(tmp_path, qui
     assert kept["sources"]["envs"] == 1  # eval.envs=2 asked for, one simulator used
     with pytest.raises(LpsError, match="eval.envs=1"):
         ev.batch_planner("oracle", cfg, None, "cpu")
+
+
+def test_steering_regret_scores_lps_own_episodes_without_changing_them(tmp_path, quickstart):
+    """benchmarks/steering_regret.py: LPS episodes with every decision's plans also tried in the
+    simulator are `lps eval eval.envs=1`'s episodes, step for step (the lookahead undoes itself);
+    each decision keeps the value's, the simulator's and consensus's score of every plan."""
+    import copy
+    import math
+
+    import lpstrain.evaluate as ev
+    from benchmarks.steering_regret import diagnose
+    from lpstrain.config import load_config
+
+    root, _, _ = quickstart
+    qs = root / "qs" / "runs" / "qs"
+    cfg = load_config(root / "tiny.yaml", [f"store={root / 'qs' / 'store.zarr'}", f"runs_dir={tmp_path / 'runs'}",
+                                            "name=regret", *(f"stage_dirs.{s}={qs / s}" for s in ("policy", "finetune", "value")),
+                                            "eval.methods=[lps]", "eval.episodes=2", "eval.videos=0", "eval.envs=1"])
+    res = diagnose(copy.deepcopy(cfg), train_seed=0, episodes=2, eval_seed=0, split="dev")
+    ref = ev.evaluate(cfg, tmp_path / "eval")["methods"]["lps"]["per_seed"]["0"]
+    assert res["successes"] == ref["successes"] and res["lengths"] == ref["lengths"]
+    assert len(res["decisions"]) == sum(math.ceil(n / cfg.eval.execute_steps) for n in res["lengths"])
+    assert all(len(d[k]) == cfg.eval.num_plans for d in res["decisions"] for k in ("value", "lookahead", "consensus"))
+    assert res["summary"]["decisions"] == len(res["decisions"]) and 0 <= res["summary"]["value"]["agree"] <= 1
