@@ -365,9 +365,7 @@ class SimEnv:
         ``done`` is True at the horizon; ``info["success"]`` is the task's success check.
         ``cameras``: the images to render after this step (default: every camera of the env).
         Rendering reads the state and changes nothing, so skipping it leaves the episode as it is."""
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape[0] != self.raw.action_dim:
-            raise LpsError(f"action has {a.shape[0]} dims, {self.task}/{self.robot} takes {self.raw.action_dim}")
+        a = self._check_action(np.asarray(action, dtype=np.float64).reshape(-1))
         _, reward, _, info = self.raw.step(np.clip(a, -1.0, 1.0))
         # mj_step leaves the kinematics (body poses) one physics substep behind qpos; recompute
         # them so that images and proprio show exactly the recorded state (as a replay does).
@@ -378,6 +376,12 @@ class SimEnv:
         info = dict(info)
         info["success"] = self.success()
         return self._make_obs(raw_obs, cameras), float(reward), self._t >= self.horizon, info
+
+    def _check_action(self, a: np.ndarray) -> np.ndarray:
+        """``a`` (..., D) unchanged, or an error when D is not the env's action size."""
+        if a.shape[-1] != self.raw.action_dim:
+            raise LpsError(f"action has {a.shape[-1]} dims, {self.task}/{self.robot} takes {self.raw.action_dim}")
+        return a
 
     def success(self) -> bool:
         return bool(self.raw._check_success())
@@ -468,12 +472,11 @@ class SimEnv:
         task succeeded within them, after how many actions (all of them if it did not) and the
         :meth:`shaped_reward` where they stopped. The simulator's own foresight, for evaluation
         diagnostics: not something a robot has."""
+        actions = self._check_action(np.asarray(actions, dtype=np.float64).reshape(len(actions), -1))
         snap = self.snapshot()
         try:
             success, steps = False, 0
-            for a in np.asarray(actions, dtype=np.float64).reshape(len(actions), -1):
-                if a.shape[0] != self.raw.action_dim:
-                    raise LpsError(f"action has {a.shape[0]} dims, {self.task}/{self.robot} takes {self.raw.action_dim}")
+            for a in actions:
                 self.raw.step(np.clip(a, -1.0, 1.0))
                 steps += 1
                 if self.success():

@@ -231,6 +231,12 @@ def batch_planner(method: str, cfg, policy, device) -> BatchPlanner | None:
     return SteeringBatchPlanner(load_steering(method, cfg, policy, device))
 
 
+def job_envs(ec, method: str) -> int:
+    """How many simulators a (method, seed) job runs its episodes in: ``eval.envs`` (at most
+    ``eval.episodes``), and one for the oracle, which tries its plans in its episode's own."""
+    return 1 if method == "oracle" else min(ec.envs, ec.episodes)
+
+
 def job_checkpoints(cfg, method: str) -> dict[str, Path]:
     """``{stage: checkpoint directory}`` of what a method's evaluation loads."""
     stages = ["policy", "finetune", value_run_name(method)] if method in STEERING_METHODS else ["policy"]
@@ -293,7 +299,7 @@ def _run_job(cfg, method: str, seed: int, video_dir: Path | None, position: int 
     # the scene is built from the episodes' base seed, not the training seed: every training
     # seed and method meets the same episodes
     make = functools.partial(make_env_from_dataset, target_spec(cfg), seed=base, cameras=cams, horizon=ec.max_steps)
-    envs = 1 if method == "oracle" else min(ec.envs, ec.episodes)  # the oracle reads its episode's simulator
+    envs = job_envs(ec, method)
     if envs > 1:
         with _job_pool(make, envs, pools) as pool:
             seed_everything(seed)
@@ -354,8 +360,7 @@ def evaluate(cfg, out_dir: Path | None = None, default_split: str = "dev") -> di
         return out_dir / "videos" / f"{method}_seed{seed}" if seed == ec.seeds[0] and ec.videos else None
 
     def keep(method: str, seed: int, key: dict[str, Any], res: dict[str, Any]) -> None:
-        envs = 1 if method == "oracle" else min(ec.envs, ec.episodes)  # as _run_job runs it
-        keep_result(cache / f"{method}_seed{seed}.json", key, res, {**sources[method], "envs": envs})
+        keep_result(cache / f"{method}_seed{seed}.json", key, res, {**sources[method], "envs": job_envs(ec, method)})
         done[method, seed] = res
 
     workers = min(ec.workers, len(todo))
