@@ -18,11 +18,18 @@ deter 256, batch 8 x 16, action input), ``policy_sample`` (not a train step: one
 sampling of ``--batch`` plans, 64 by default, as BC and the steering do it; its "losses" are a
 fixed random projection of the plans), ``value`` is not probed (its step is dominated by the
 world model's imagination, which ``world_model`` covers).
+
+``--compile`` wraps this tree's side in ``torch.compile`` (the policy's encoder and UNet; the
+whole world model), so that ``--baseline-rev HEAD --compile`` is eager against compiled code of
+the same tree. Each probe's first step (the warm-up, which then includes the compilation) is
+reported too (the first probe's compiles into an empty cache, the later ones find its kernels),
+and the number of steps after which the first compilation has paid for itself.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import platform
@@ -78,40 +85,57 @@ def _small_policy():
     return DiffusionPolicy(cfg, CAMS, A, an, P, pn)
 
 
-def _policy_step(batch_size: int, amp: bool):
+def _compiled_policy(policy, compiled: bool):
+    """``policy`` with its encoder and UNet under ``torch.compile`` when ``compiled``."""
+    import torch
+
+    if compiled:
+        policy.encoder = torch.compile(policy.encoder)
+        policy.unet = torch.compile(policy.unet)
+    return policy
+
+
+def _policy_step(batch_size: int, amp: bool, compiled: bool = False):
     import numpy as np
     import torch
 
-    policy = _small_policy()
+    policy = _compiled_policy(_small_policy(), compiled)
     policy.train()
     rng = np.random.default_rng(0)
     batch = {f"image_{c}": torch.from_numpy(rng.integers(0, 256, (batch_size, 2, 84, 84, 3), dtype=np.uint8)) for c in CAMS}
     batch["proprio"] = torch.from_numpy(rng.uniform(-1, 1, (batch_size, 2, P)).astype(np.float32))
     batch["action"] = torch.from_numpy(rng.uniform(-1, 1, (batch_size, policy.pred_horizon, A)).astype(np.float32))
-    opt = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=1e-4)
+    # the training loop's own optimizer, clipping and EMA (lpstrain.policy.train.run_policy)
+    from lpstrain.policy.train import ema_decay_at, ema_update
+
+    pc = policy.cfg
+    ema = copy.deepcopy(policy).requires_grad_(False).eval()
+    opt = torch.optim.AdamW(policy.parameters(), lr=pc.lr, betas=(0.95, 0.999), weight_decay=pc.weight_decay, fused=True)
     step_no = [0]
 
     def step() -> float:
         gen = torch.Generator().manual_seed(step_no[0])
-        step_no[0] += 1
         with _loop_autocast("policy", amp):
             loss = policy.compute_loss(batch, generator=gen)
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        torch.nn.utils.clip_grad_norm_(policy.parameters(), pc.grad_clip)
         opt.step()
+        ema_update(ema, policy, ema_decay_at(step_no[0], pc.ema_decay))
+        step_no[0] += 1
         return float(loss.detach())
 
     return step
 
 
-def _policy_sample(plans: int, amp: bool):
+def _policy_sample(plans: int, amp: bool, compiled: bool = False):
     """One decision's sampling: ``plans`` plans (DDIM, the preset's steps) for one observation of
     two 84 px cameras, the observation encoded once. Returns a fixed random projection of the
     plans (the numerics check: the same noise, so the same plans up to float rounding)."""
     import numpy as np
     import torch
 
-    policy = _small_policy().eval()
+    policy = _compiled_policy(_small_policy(), compiled).eval()
     rng = np.random.default_rng(0)
     obs = {f"image_{c}": torch.from_numpy(rng.integers(0, 256, (1, 2, 84, 84, 3), dtype=np.uint8)) for c in CAMS}
     obs["proprio"] = torch.from_numpy(rng.uniform(-1, 1, (1, 2, P)).astype(np.float32))
@@ -125,7 +149,7 @@ def _policy_sample(plans: int, amp: bool):
     return step
 
 
-def _world_model_step(batch_size: int, amp: bool):
+def _world_model_step(batch_size: int, amp: bool, compiled: bool = False):
     import numpy as np
     import torch
 
@@ -135,6 +159,7 @@ def _world_model_step(batch_size: int, amp: bool):
     cfg = WorldModelConfig(image_size=64, deter=256, hidden=256, stoch=16, classes=16, cnn_depth=16, mlp_units=128)
     torch.manual_seed(0)
     model = WorldModel(cfg, A)
+    forward = torch.compile(model) if compiled else model
     rng = np.random.default_rng(0)
     T = 16
     base = rng.integers(0, 255, (batch_size, 1, 8, 8, 3)).astype(np.float32)
@@ -150,14 +175,14 @@ def _world_model_step(batch_size: int, amp: bool):
         "is_first": torch.from_numpy(is_first),
         "is_terminal": torch.zeros(batch_size, T, dtype=torch.bool),
     }
-    opt = torch.optim.Adam(model.parameters(), lr=1e-4, eps=1e-8)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-4, eps=1e-8, fused=True)  # as the training loop's
     step_no = [0]
 
     def step() -> float:
         torch.manual_seed(step_no[0])  # the RSSM's latent samples
         step_no[0] += 1
         with _loop_autocast("world_model", amp):
-            loss, _ = model(batch)
+            loss, _ = forward(batch)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1000.0)
@@ -170,13 +195,15 @@ def _world_model_step(batch_size: int, amp: bool):
 PROBES = {"policy": (_policy_step, 64), "world_model": (_world_model_step, 8), "policy_sample": (_policy_sample, 64)}
 
 
-def probe(stage: str, steps: int, batch_size: int | None, threads: int, amp: bool) -> dict:
+def probe(stage: str, steps: int, batch_size: int | None, threads: int, amp: bool, compiled: bool = False) -> dict:
     import torch
 
     torch.set_num_threads(threads)
     make, default_batch = PROBES[stage]
-    step = make(batch_size or default_batch, amp)
-    losses = [step()]  # warm-up
+    step = make(batch_size or default_batch, amp, compiled)
+    t = time.perf_counter()
+    losses = [step()]  # warm-up (and the compilation)
+    first = time.perf_counter() - t
     wall, cpu = [], []
     for _ in range(steps):
         c, t = time.process_time(), time.perf_counter()
@@ -185,7 +212,8 @@ def probe(stage: str, steps: int, batch_size: int | None, threads: int, amp: boo
         cpu.append(time.process_time() - c)
     import lpstrain
 
-    return {"wall_s": wall, "cpu_s": cpu, "losses": losses, "lpstrain": str(Path(lpstrain.__file__).parent)}
+    return {"wall_s": wall, "cpu_s": cpu, "first_step_s": first, "losses": losses,
+            "lpstrain": str(Path(lpstrain.__file__).parent)}
 
 
 # ---------------------------------------------------------------------------- orchestration
@@ -208,11 +236,13 @@ def revisions(baseline_rev: str) -> tuple[str, str, bool]:
         git("status", "--porcelain", "lpsdata", "lpstrain", check=False))
 
 
-def run_probe(tree: Path, stage: str, args) -> dict:
+def run_probe(tree: Path, stage: str, args, compiled: bool = False) -> dict:
     env = dict(os.environ, PYTHONPATH=str(tree), OMP_NUM_THREADS=str(args.threads))
+    if compiled:  # a cache of this run's own: its first probe compiles from nothing
+        env["TORCHINDUCTOR_CACHE_DIR"] = str(args.compile_cache)
     cmd = [sys.executable, str(Path(__file__).resolve()), "--probe", stage, "--steps", str(args.steps),
            "--threads", str(args.threads)] + (["--batch", str(args.batch)] if args.batch else []) + (
-           ["--no-amp"] if args.no_amp else [])
+           ["--no-amp"] if args.no_amp else []) + (["--compile"] if compiled else [])
     out = subprocess.run(cmd, env=env, check=True, capture_output=True, text=True).stdout
     res = json.loads(out.strip().splitlines()[-1])
     if Path(res["lpstrain"]).resolve() != (tree / "lpstrain").resolve():
@@ -238,17 +268,20 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--no-amp", action="store_true",
                     help="both sides in float32 (default: each under its own training loop's autocast with amp on)")
+    ap.add_argument("--compile", action="store_true",
+                    help="this tree's side under torch.compile (see above; with --baseline-rev HEAD: eager against compiled)")
     ap.add_argument("--out", default="benchmarks/results/speedup.json")
     ap.add_argument("--probe", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.probe:
-        print(json.dumps(probe(args.probe, args.steps, args.batch, args.threads, not args.no_amp)))
+        print(json.dumps(probe(args.probe, args.steps, args.batch, args.threads, not args.no_amp, args.compile)))
         return
     rev, head, dirty = revisions(args.baseline_rev)
+    args.compile_cache = Path(tempfile.mkdtemp(prefix="lps-inductor-"))
     sides = {"baseline": unpack(rev), "current": ROOT}
     results = {"baseline_rev": rev, "current_rev": head, "current_uncommitted_changes": dirty,
                "threads": args.threads, "steps_per_probe": args.steps, "rounds": args.rounds,
-               "amp": not args.no_amp, "cpu_bf16": _this_tree_cpu_bf16(),
+               "amp": not args.no_amp, "current_compiled": args.compile, "cpu_bf16": _this_tree_cpu_bf16(),
                "machine": platform.machine(), "load_average_start": list(os.getloadavg()), "stages": {}}
     for stage in args.stages.split(","):
         if stage not in PROBES:
@@ -257,16 +290,21 @@ def main() -> None:
         for r in range(args.rounds):
             order = list(sides) if r % 2 == 0 else list(sides)[::-1]
             for side in order:
-                runs[side].append(run_probe(sides[side], stage, args))
+                runs[side].append(run_probe(sides[side], stage, args, compiled=args.compile and side == "current"))
         row = {}
         for side, rs in runs.items():
             row[f"{side}_step_s"] = statistics.median([t for r in rs for t in r["wall_s"]])
             row[f"{side}_step_cpu_s"] = statistics.median([t for r in rs for t in r["cpu_s"]])
             row[f"{side}_losses"] = rs[0]["losses"]
+            row[f"{side}_first_step_s"] = [r["first_step_s"] for r in rs]
         row["ratio"] = round(row["current_step_s"] / row["baseline_step_s"], 3)
         row["cpu_ratio"] = round(row["current_step_cpu_s"] / row["baseline_step_cpu_s"], 3)
         row["max_rel_loss_diff"] = max(abs(a - b) / max(abs(b), 1e-12)
                                        for a, b in zip(row["current_losses"], row["baseline_losses"]))
+        if args.compile:
+            saved = row["baseline_step_s"] - row["current_step_s"]
+            extra = row["current_first_step_s"][0] - row["baseline_first_step_s"][0]
+            row["break_even_steps"] = max(0, round(extra / saved)) if saved > 0 else None  # None: never
         results["stages"][stage] = row
         print(json.dumps({stage: {k: v for k, v in row.items() if not k.endswith("losses")}}), flush=True)
     results["load_average_end"] = list(os.getloadavg())

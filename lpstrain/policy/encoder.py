@@ -109,8 +109,14 @@ def crop_images(x: torch.Tensor, size: int, random: bool, generator: torch.Gener
     top = draw_rows(lambda m: torch.randint(0, h - size + 1, (m,), generator=generator, device=dev), n, shard)
     left = draw_rows(lambda m: torch.randint(0, w - size + 1, (m,), generator=generator, device=dev), n, shard)
     # one slice per image: on the CPU, 8x faster than one advanced-indexing gather of the batch
-    # (benchmarks/policy_speed.py --baseline-rev); the same pixels
-    return torch.stack([x[i, :, t : t + size, l : l + size] for i, (t, l) in enumerate(zip(top.tolist(), left.tolist()))])
+    # (benchmarks/policy_speed.py --baseline-rev); the same pixels. Channels-last input (the
+    # images as stored, permuted) is stacked as it lies, so the crops stay channels-last and no
+    # copy transposes them
+    nhwc = c > 1 and x.is_contiguous(memory_format=torch.channels_last)
+    crops = [x[i, :, t : t + size, l : l + size] for i, (t, l) in enumerate(zip(top.tolist(), left.tolist()))]
+    if nhwc:
+        return torch.stack([v.permute(1, 2, 0) for v in crops]).permute(0, 3, 1, 2)
+    return torch.stack(crops)
 
 
 class ObsEncoder(nn.Module):
@@ -150,7 +156,8 @@ class ObsEncoder(nn.Module):
     def prepare_images(self, img: torch.Tensor, generator: torch.Generator | None = None,
                        shard: Shard | None = None) -> torch.Tensor:
         """uint8 (M, H, W, 3) -> float (M, 3, S, S) in [-1, 1], resized and cropped, in the
-        channels-last memory format (the convolutions' fast layout on the CPU)."""
+        channels-last memory format (the convolutions' fast layout on the CPU; the pixels keep
+        the layout they are stored in from the crop on, so no copy transposes them)."""
         x = img.permute(0, 3, 1, 2)
         resize = x.shape[-2:] != (self.image_size, self.image_size)
         if not resize:

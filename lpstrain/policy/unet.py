@@ -46,10 +46,14 @@ AVX512-BF16, ``nn.Conv1d``'s own kernel was faster: a decision's sampling of 16-
 On CUDA (not measured) and on every other CPU, the library's kernel."""
 
 
+CPU_CAPABILITY = torch.backends.cpu.get_cpu_capability()
+"""This process's CPU kernels, read once (a constant to ``torch.compile`` as well)."""
+
+
 def gemm_convolutions(x: torch.Tensor) -> bool:
     """Whether :class:`TemporalConv` computes ``x``'s convolution as one GEMM
     (:data:`GEMM_CAPABILITIES`); the two ways agree to float rounding."""
-    return x.device.type == "cpu" and torch.backends.cpu.get_cpu_capability() in GEMM_CAPABILITIES
+    return x.device.type == "cpu" and CPU_CAPABILITY in GEMM_CAPABILITIES
 
 
 class TemporalConv(nn.Conv1d):

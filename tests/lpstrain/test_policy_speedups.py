@@ -1,5 +1,5 @@
 """The policy's speed-ups keep its numbers: per-image slicing crops take the pixels a batched
-gather takes, cropping before the float conversion gives the values of converting first,
+gather takes and keep the images' channels-last layout, cropping before the float conversion gives the values of converting first,
 channels-last convolutions give the contiguous layout's features, gradients and training losses
 to float tolerance, the stem's ReLU after its max-pool gives the values of before it, and the
 UNet's GEMM convolutions and sampling Mish are nn.Conv1d's and F.mish's."""
@@ -44,6 +44,21 @@ def test_slicing_crops_are_the_gathered_crops_for_the_same_draws():
         assert torch.equal(got, _gather_crops(x, 16, top, left))
     centre = crop_images(x, 16, False)
     assert torch.equal(centre, x[:, :, 2:18, 4:20])
+
+
+def test_crops_of_channels_last_images_stay_channels_last_with_the_same_pixels():
+    """Images as stored (N, H, W, 3), permuted to (N, 3, H, W), are cropped as they lie: the
+    pixels of cropping the contiguous batch, already channels-last, and still so as floats."""
+    stored = torch.randint(0, 256, (6, 20, 24, 3), dtype=torch.uint8)
+    x = stored.permute(0, 3, 1, 2)
+    for random in (True, False):
+        got = crop_images(x, 16, random, torch.Generator().manual_seed(5))
+        ref = crop_images(x.contiguous(), 16, random, torch.Generator().manual_seed(5))
+        assert torch.equal(got, ref)
+        assert got.is_contiguous(memory_format=torch.channels_last) or not random
+        assert got.float().is_contiguous(memory_format=torch.channels_last)
+    one_channel = crop_images(torch.zeros(2, 1, 20, 24), 16, True, torch.Generator().manual_seed(5))
+    assert one_channel.shape == (2, 1, 16, 16) and one_channel.is_contiguous()
 
 
 def _policy(seed=0):
