@@ -17,8 +17,16 @@ over the decisions:
   those how often a rule's pick is one that solves it (``solves_when_solvable``; random:
   ``chance_when_solvable``).
 
+``--observed-value`` renders the world model's cameras along every tried plan and adds a rule,
+``value_observed``: the value on the states the world model filters from the frames each plan
+really produced (:meth:`lpstrain.steering.Steering.score_observed`), instead of the states it
+imagines. If it ranks plans as the simulator does while the imagined ``value`` does not, the
+world model's imagination is what fails steering; if neither does, the value is.
+``imagined_vs_observed``: the rank correlation of the two value scores per decision, and how
+often they pick the same plan.
+
     python benchmarks/steering_regret.py manifests/can_sim_cpu_consensus.yaml --train-seed 0 \\
-        [--variant 0] [--episodes 25] [--eval-seed 0] [--out F]
+        [--variant 0] [--episodes 25] [--eval-seed 0] [--observed-value] [--out F]
 
 Run from the directory the manifest's relative paths start in (its store and runs). The
 episodes' successes are reported too: they are the ``lps`` results of ``lps eval eval.envs=1``
@@ -65,7 +73,8 @@ def summarize(records: list[dict]) -> dict:
            "lookahead_mean_plan": float(np.mean([s.mean() for s in look])) if look else None}
     solvable = [i for i, s in enumerate(look) if s.max() > 1.0]
     out["chance_when_solvable"] = float(np.mean([np.mean(look[i] > 1.0) for i in solvable])) if solvable else None
-    for rule in ("value", "consensus"):
+    rules = ("value", "consensus", "value_observed") if records and "value_observed" in records[0] else ("value", "consensus")
+    for rule in rules:
         picks = [int(np.argmax(r[rule])) for r in records]
         rhos = [_spearman(np.asarray(r[rule]), s) for r, s in zip(records, look)]
         rhos = [x for x in rhos if x is not None]
@@ -74,16 +83,22 @@ def summarize(records: list[dict]) -> dict:
                      "spearman": float(np.mean(rhos)) if rhos else None, "spearman_decisions": len(rhos),
                      "solves_when_solvable": float(np.mean([look[i][picks[i]] > 1.0 for i in solvable]))
                      if solvable else None}
+    if "value_observed" in rules:
+        rhos = [_spearman(np.asarray(r["value"]), np.asarray(r["value_observed"])) for r in records]
+        rhos = [x for x in rhos if x is not None]
+        out["imagined_vs_observed"] = {
+            "spearman": float(np.mean(rhos)) if rhos else None,
+            "same_pick": float(np.mean([np.argmax(r["value"]) == np.argmax(r["value_observed"]) for r in records]))}
     return out
 
 
-def diagnose(cfg, train_seed: int, episodes: int, eval_seed: int, split: str = "dev") -> dict:
+def diagnose(cfg, train_seed: int, episodes: int, eval_seed: int, split: str = "dev", observed_value: bool = False) -> dict:
     from lpsdata.sim import make_env_from_dataset
     from lpstrain.data import target_spec
     from lpstrain.evaluate import load_steering, resolve_eval, split_base_seed, steering_callbacks
     from lpstrain.policy.rollout import rollout_policy
     from lpstrain.runs import resolve_device, seed_everything
-    from lpstrain.steering import consensus_scores, lookahead_scores
+    from lpstrain.steering import consensus_scores, lookahead_score, lookahead_scores
     from lpstrain.training import load_checkpoint, require_done
 
     cfg.eval.split = split
@@ -102,8 +117,16 @@ def diagnose(cfg, train_seed: int, episodes: int, eval_seed: int, split: str = "
         def plan_and_try(history, gen):
             d = plan(history, gen)
             plans = torch.as_tensor(d.plans)
-            records.append({"value": d.scores.tolist(), "lookahead": lookahead_scores(env, plans).tolist(),
-                            "consensus": consensus_scores(plans.float()).tolist()})
+            rec = {"value": d.scores.tolist(), "consensus": consensus_scores(plans.float()).tolist()}
+            if observed_value:  # the same tries, each rendering what the world model sees
+                cams = list(steering.wm.cameras)
+                tried = [env.lookahead(p, cameras=cams) for p in plans.float().cpu().numpy()]
+                rec["lookahead"] = [lookahead_score(r, plans.shape[1]) for r in tried]
+                frames = {c: np.stack([r["frames"][c] for r in tried]) for c in cams}
+                rec["value_observed"] = steering.score_observed(plans, frames).tolist()
+            else:
+                rec["lookahead"] = lookahead_scores(env, plans).tolist()
+            records.append(rec)
             return d
 
         res = rollout_policy(policy, env, episodes, seed=base, max_steps=cfg.eval.max_steps, planner=plan_and_try,
@@ -127,6 +150,8 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=25)
     ap.add_argument("--eval-seed", type=int, default=0)
     ap.add_argument("--split", default="dev", choices=["dev", "test"])
+    ap.add_argument("--observed-value", action="store_true",
+                    help="also score every plan by the value on the states filtered from the frames it really produced")
     ap.add_argument("--out", help="JSON results (default: print the summary only)")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -134,7 +159,7 @@ def main() -> None:
     if not runs:
         raise SystemExit(f"{args.manifest}: no grid variant {args.variant} with training seed {args.train_seed}")
     res = {"manifest": str(args.manifest), "variant": runs[0].variant.label,
-           **diagnose(runs[0].cfg, args.train_seed, args.episodes, args.eval_seed, args.split)}
+           **diagnose(runs[0].cfg, args.train_seed, args.episodes, args.eval_seed, args.split, args.observed_value)}
     print(json.dumps({k: v for k, v in res.items() if k != "decisions"}, indent=2))
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)

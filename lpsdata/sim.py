@@ -466,23 +466,40 @@ class SimEnv:
         finally:
             self.raw.reward_shaping = shaping
 
-    def lookahead(self, actions: np.ndarray) -> dict[str, Any]:
-        """Execute ``actions`` ((h, 7 * arms)) from the current state without rendering, then come
-        back to it (:meth:`snapshot` / :meth:`restore`): ``{success, steps, reward}``, whether the
-        task succeeded within them, after how many actions (all of them if it did not) and the
-        :meth:`shaped_reward` where they stopped. The simulator's own foresight, for evaluation
-        diagnostics: not something a robot has."""
+    def lookahead(self, actions: np.ndarray, cameras: Sequence[str] = ()) -> dict[str, Any]:
+        """Execute ``actions`` ((h, 7 * arms)) from the current state, then come back to it
+        (:meth:`snapshot` / :meth:`restore`): ``{success, steps, reward}``, whether the task
+        succeeded within them, after how many actions (all of them if it did not) and the
+        :meth:`shaped_reward` where they stopped. Without ``cameras`` nothing is rendered and the
+        actions stop at the first success. With ``cameras`` every action is executed and
+        ``frames`` holds ``{camera: (h, H, W, 3) uint8}``, the
+        images seen after each action, as :meth:`step` renders them (after ``mj_forward``, which
+        moves the tried physics at float rounding only: the same outcome to about 1e-9). The
+        simulator's own foresight, for evaluation diagnostics: not something a robot has."""
         actions = self._check_action(np.asarray(actions, dtype=np.float64).reshape(len(actions), -1))
+        self._check_cameras(cameras)  # before the state is touched
         snap = self.snapshot()
         try:
-            success, steps = False, 0
-            for a in actions:
+            success, steps, reward = False, 0, None
+            frames: dict[str, list[np.ndarray]] = {c: [] for c in cameras}
+            for i, a in enumerate(actions):
                 self.raw.step(np.clip(a, -1.0, 1.0))
-                steps += 1
-                if self.success():
-                    success = True
+                if not success:
+                    steps += 1
+                    success = bool(self.success())
+                stop = (success and not cameras) or i == len(actions) - 1
+                if stop:  # read before the renders' mj_forward: the same reward with or without them
+                    reward = self.shaped_reward()
+                if cameras:
+                    self.raw.sim.forward()  # the kinematics of the new state, as step() renders it
+                for c in cameras:
+                    frames[c].append(self.render(c))
+                if stop:
                     break
-            return {"success": success, "steps": steps, "reward": self.shaped_reward()}
+            out = {"success": success, "steps": steps, "reward": self.shaped_reward() if reward is None else reward}
+            if cameras:
+                out["frames"] = {c: np.stack(v) for c, v in frames.items()}
+            return out
         finally:
             self.restore(snap)
 
@@ -503,10 +520,13 @@ class SimEnv:
             cull_outside_view(self._renderer.scene, w / h)
         return self._renderer.render()
 
-    def _make_obs(self, raw_obs: dict[str, np.ndarray], cameras: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+    def _check_cameras(self, cameras: Sequence[str] | None) -> None:
         if cameras is not None and not set(cameras) <= set(self.cameras):
             raise LpsError(f"camera {sorted(set(cameras) - set(self.cameras))[0]!r} is not rendered by this env "
                            f"(it renders {list(self.cameras)})")
+
+    def _make_obs(self, raw_obs: dict[str, np.ndarray], cameras: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+        self._check_cameras(cameras)
         obs = {f"image_{cam}": self.render(cam) for cam in (self.cameras if cameras is None else cameras)}
         obs["proprio"] = np.concatenate(
             [raw_obs[f"robot{i}_{k}"] for i in range(self.arms) for k in ("eef_pos", "eef_quat", "gripper_qpos")]

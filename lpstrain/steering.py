@@ -180,6 +180,29 @@ class Steering:
         return (values * self.weights).sum(-1)
 
     @torch.no_grad()
+    def score_observed(self, plans: Tensor, frames: Mapping[str, np.ndarray], start: dict | None = None) -> Tensor:
+        """(B, h, A) plans of one decision, with the images each one really produced (``frames``:
+        ``{camera: (B, h, H, W, 3) uint8}``, the frame after each action, e.g. from
+        :meth:`lpsdata.sim.SimEnv.lookahead`) -> (B,) scores as :meth:`score` weighs them, of the
+        value on the states filtered from those frames (the world model's posterior) instead of
+        imagined ones: the value's ranking with the world model's imagination taken out. A
+        diagnostic: a robot sees these frames only after executing the plan."""
+        start = self.state if start is None else start
+        b, h = plans.shape[:2]
+        dev = self.wm.device
+        state = {k: v.repeat_interleave(b // next(iter(start.values())).shape[0], dim=0) for k, v in start.items()}
+        acts = self.normalizer.normalize(plans.float().to(dev)).clamp(-1, 1)
+        not_first = torch.zeros(b, dtype=torch.bool, device=dev)
+        feats = []
+        for k in range(h):
+            imgs = {c: torch.as_tensor(np.ascontiguousarray(frames[c][:, k]), device=dev)
+                    for c in self.wm.cameras}
+            state = self.wm.obs_step(state, acts[:, k], imgs, not_first, sample=False)
+            feats.append(self.wm.feature(state))
+        values = self.value(torch.stack(feats, 1).float())  # (B, h)
+        return (values * self.weights).sum(-1)
+
+    @torch.no_grad()
     def plan(self, obs: dict[str, np.ndarray | Tensor]) -> Decision:
         """``obs``: the policy's observation history (``image_<cam>`` (To, H, W, 3), ``proprio``
         (To, P)). Requires :meth:`observe` to have seen the current frame."""
@@ -256,11 +279,14 @@ def lookahead_scores(env, plans: Tensor) -> Tensor:
     and undone (:meth:`lpsdata.sim.SimEnv.lookahead`). A plan that solves the task scores
     ``2 - steps / h`` (sooner is higher); one that does not, the task's shaped reward where it
     ends (below the task's ``reward_scale``, 1, for every task here: below any solving plan)."""
-    scores = []
-    for plan in plans.float().cpu().numpy():
-        r = env.lookahead(plan)
-        scores.append(2.0 - r["steps"] / len(plan) if r["success"] else min(r["reward"], 1.0))
-    return torch.tensor(scores, dtype=torch.float32)
+    return torch.tensor([lookahead_score(env.lookahead(plan), len(plan)) for plan in plans.float().cpu().numpy()],
+                        dtype=torch.float32)
+
+
+def lookahead_score(tried: dict, h: int) -> float:
+    """The score :func:`lookahead_scores` gives the outcome ``tried`` of
+    :meth:`lpsdata.sim.SimEnv.lookahead` of ``h`` actions."""
+    return 2.0 - tried["steps"] / h if tried["success"] else min(tried["reward"], 1.0)
 
 
 class Oracle:

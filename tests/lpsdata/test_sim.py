@@ -144,7 +144,8 @@ def test_lookahead_tries_actions_and_leaves_the_episode_as_it_was(panda_env):
     """SimEnv.lookahead: actions tried from the current state and undone, MuJoCo's and robosuite's
     own state alike (gripper speed, controller goals, clocks): the episode goes on exactly as a
     twin's that never looked ahead. It reports the task's success within the actions (an
-    expert's last actions solve Lift) and the shaped reward where they stop."""
+    expert's last actions solve Lift) and the shaped reward where they stop, and with cameras
+    the frames the actions would show."""
     from lpsdata.experts import make_expert, run_episode
     from lpsdata.sim import make_env
 
@@ -180,7 +181,18 @@ def test_lookahead_tries_actions_and_leaves_the_episode_as_it_was(panda_env):
     assert panda_env.lookahead(run["action"][start: start + 9])["success"] is False
     with pytest.raises(LpsError, match="action has 3 dims"):
         panda_env.lookahead(np.zeros((2, 3)))
+    with pytest.raises(LpsError, match="camera 'frontview' is not rendered"):
+        panda_env.lookahead(run["action"][start: start + 2], cameras=["frontview"])
     np.testing.assert_array_equal(panda_env.get_state(), before)
+    # with cameras: every action executed, the frame after each, the same success and steps
+    actions = run["action"][start: start + 16]
+    seen = panda_env.lookahead(actions, cameras=["agentview"])
+    assert seen["success"] is True and seen["steps"] == 10 and len(actions) > 10
+    assert seen["frames"]["agentview"].shape == (len(actions), 32, 32, 3)
+    np.testing.assert_array_equal(panda_env.get_state(), before)
+    for k, a in enumerate(run["action"][start: start + 3]):
+        obs, _, _, _ = panda_env.step(a)
+        np.testing.assert_array_equal(seen["frames"]["agentview"][k], obs["image_agentview"])
 
 
 def test_experts_are_diverse(panda_env):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -376,7 +377,8 @@ def test_the_oracle_tries_every_plan_in_the_episodes_own_simulator(tmp_path, qui
 def test_steering_regret_scores_lps_own_episodes_without_changing_them(tmp_path, quickstart):
     """benchmarks/steering_regret.py: LPS episodes with every decision's plans also tried in the
     simulator are `lps eval eval.envs=1`'s episodes, step for step (the lookahead undoes itself);
-    each decision keeps the value's, the simulator's and consensus's score of every plan."""
+    each decision keeps the value's, the simulator's and consensus's score of every plan, and
+    with --observed-value the value's on the frames each plan produced."""
     import copy
     import math
 
@@ -395,3 +397,14 @@ def test_steering_regret_scores_lps_own_episodes_without_changing_them(tmp_path,
     assert len(res["decisions"]) == sum(math.ceil(n / cfg.eval.execute_steps) for n in res["lengths"])
     assert all(len(d[k]) == cfg.eval.num_plans for d in res["decisions"] for k in ("value", "lookahead", "consensus"))
     assert res["summary"]["decisions"] == len(res["decisions"]) and 0 <= res["summary"]["value"]["agree"] <= 1
+    # the same tries rendering the world model's camera: the same episodes and simulator scores
+    # and the value also on the states filtered from each plan's frames
+    seen = diagnose(copy.deepcopy(cfg), train_seed=0, episodes=2, eval_seed=0, split="dev", observed_value=True)
+    assert seen["successes"] == res["successes"] and seen["lengths"] == res["lengths"]
+    # (the renders' mj_forward moves the tried physics at float rounding only)
+    np.testing.assert_allclose([d["lookahead"] for d in seen["decisions"]], [d["lookahead"] for d in res["decisions"]],
+                               rtol=1e-6, atol=1e-9)
+    assert [d["value"] for d in seen["decisions"]] == [d["value"] for d in res["decisions"]]
+    assert all(len(d["value_observed"]) == cfg.eval.num_plans for d in seen["decisions"])
+    assert seen["summary"]["value_observed"]["agree"] is not None
+    assert -1 <= (seen["summary"]["imagined_vs_observed"]["spearman"] or 0) <= 1

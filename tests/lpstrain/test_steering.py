@@ -73,6 +73,38 @@ def test_planner_picks_the_best_plan_in_one_batched_imagination():
     assert d.plans.shape == (B, h, 3)
 
 
+def test_score_observed_is_the_value_on_the_posterior_of_each_plans_own_frames():
+    """Steering.score_observed: each plan's states filtered from the frames it produced, as
+    observe() filters an episode's (from the decision's start state, each action then the frame
+    after it), weighted as score() weighs imagined ones; all plans in one batch."""
+    wm = tiny_wm()
+    B, h = 4, 3
+    plans = torch.rand(B, 8, 3) * 2 - 1
+    w = torch.randn(wm.feature_dim)
+    value = lambda feat: feat @ w
+    norm = Normalizer({"min": [-2, -1, -1], "max": [2, 1, 1]}, "minmax")
+    st = Steering(wm, norm, FixedPlans(plans), value, num_plans=B, horizon=h, weighting="discounted", discount=0.8)
+    rng = np.random.default_rng(1)
+    img = rng.integers(0, 255, (32, 32, 3), dtype=np.uint8)
+    st.observe({"agentview": img}, None)
+    start = {k: v.clone() for k, v in st.state.items()}
+    frames = {"agentview": rng.integers(0, 255, (B, h, 32, 32, 3), dtype=np.uint8)}
+    got = st.score_observed(plans[:, :h], frames)
+    weights = plan_weights(h, "discounted", 0.8)
+    for b in range(B):
+        st.track.state = {k: v.clone() for k, v in start.items()}
+        feats = []
+        for k in range(h):
+            st.observe({"agentview": frames["agentview"][b, k]}, plans[b, k].numpy())
+            feats.append(wm.feature(st.state))
+        expected = float((value(torch.cat(feats)) * weights).sum())
+        assert got[b].item() == pytest.approx(expected, abs=1e-4)
+    # other frames, other scores: the frames are what is scored, not an imagination
+    st.track.state = start
+    other = st.score_observed(plans[:, :h], {"agentview": np.zeros((B, h, 32, 32, 3), np.uint8)})
+    assert not torch.allclose(other, got)
+
+
 def test_consensus_scores_rank_plans_by_their_mean_distance_to_the_others():
     # three plans of 2 steps x 1 action: 0, 1 and 0.4 everywhere; mean distances to the others
     # 0.7, 0.8 and 0.5: the middle one is the consensus
