@@ -27,6 +27,10 @@ often they pick the same plan.
 
     python benchmarks/steering_regret.py manifests/can_sim_cpu_consensus.yaml --train-seed 0 \\
         [--variant 0] [--episodes 25] [--eval-seed 0] [--observed-value] [--out F]
+    python benchmarks/steering_regret.py --pool A.json B.json ... [--out F]
+
+``--pool`` summarizes the decisions of several ``--out`` files of one run (e.g. evaluation seeds
+run side by side in separate processes) as one: the same summary over all their decisions.
 
 Run from the directory the manifest's relative paths start in (its store and runs). The
 episodes' successes are reported too: they are the ``lps`` results of ``lps eval eval.envs=1``
@@ -140,20 +144,57 @@ def diagnose(cfg, train_seed: int, episodes: int, eval_seed: int, split: str = "
             "summary": summarize(records), "decisions": records}
 
 
+def pool(results: list[dict]) -> dict:
+    """One result from the ``--out`` results of several evaluation seeds (or splits' episodes)
+    of one (manifest, variant, training seed): their episodes side by side and the summary of all
+    their decisions."""
+    if not results:
+        raise ValueError("nothing to pool")
+    same = ("manifest", "variant", "train_seed", "split", "max_steps", "num_plans", "execute_steps")
+    for r in results[1:]:
+        diff = [k for k in same if r.get(k) != results[0].get(k)]
+        if diff:
+            raise ValueError(f"results of different runs cannot be pooled: they differ in {', '.join(diff)}")
+    for r in results:
+        if "decisions" not in r:
+            raise ValueError(f"eval seed {r.get('eval_seed')}: no decisions (only an --out file holds them)")
+    records = [d for r in results for d in r["decisions"]]
+    successes = [s for r in results for s in r["successes"]]
+    return {**{k: results[0][k] for k in same}, "eval_seeds": [r["eval_seed"] for r in results],
+            "episodes": len(successes), "success_rate": float(np.mean(successes)), "successes": successes,
+            "lengths": [n for r in results for n in r["lengths"]], "summary": summarize(records),
+            "per_eval_seed": {str(r["eval_seed"]): r["summary"] for r in results}}
+
+
 def main() -> None:
     from lpstrain.experiment import grid_runs
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("manifest", help="a manifest with a grid (its variant's runs are read, nothing trained)")
+    ap.add_argument("manifest", nargs="?", help="a manifest with a grid (its variant's runs are read, nothing trained)")
     ap.add_argument("--variant", type=int, default=0, help="position of the grid variant (default 0)")
-    ap.add_argument("--train-seed", type=int, required=True)
+    ap.add_argument("--train-seed", type=int)
     ap.add_argument("--episodes", type=int, default=25)
     ap.add_argument("--eval-seed", type=int, default=0)
     ap.add_argument("--split", default="dev", choices=["dev", "test"])
     ap.add_argument("--observed-value", action="store_true",
                     help="also score every plan by the value on the states filtered from the frames it really produced")
+    ap.add_argument("--pool", nargs="+", metavar="JSON",
+                    help="summarize the decisions of these --out files of one run together (nothing is run)")
     ap.add_argument("--out", help="JSON results (default: print the summary only)")
     args = ap.parse_args()
+    if args.pool:
+        try:
+            res = pool([json.loads(Path(f).read_text()) for f in args.pool])
+        except ValueError as e:
+            raise SystemExit(f"--pool: {e}")
+        res["pooled_from"] = [str(f) for f in args.pool]
+        print(json.dumps({k: v for k, v in res.items() if k != "per_eval_seed"}, indent=2))
+        if args.out:
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.out).write_text(json.dumps(res, indent=2))
+        return
+    if args.manifest is None or args.train_seed is None:
+        ap.error("a manifest and --train-seed are needed (or --pool)")
     torch.set_num_threads(1)
     runs = [r for r in grid_runs(args.manifest) if r.index == args.variant and r.train_seed == args.train_seed]
     if not runs:

@@ -239,3 +239,29 @@ def test_steering_regret_compares_each_rule_with_the_simulators_ranking():
     # ties share their average rank; a constant side has no correlation
     assert _spearman(np.array([1.0, 1.0, 2.0]), np.array([0.0, 0.0, 5.0])) == pytest.approx(1.0)
     assert _spearman(np.array([1.0, 1.0]), np.array([0.0, 1.0])) is None
+
+
+def test_steering_regret_pools_the_decisions_of_several_evaluation_seeds():
+    """benchmarks/steering_regret.py --pool: evaluation seeds run in separate processes summarize
+    as one run would, over all their decisions; results of different runs are refused."""
+    from benchmarks.steering_regret import pool, summarize
+
+    def result(seed, records, successes):
+        return {"manifest": "m.yaml", "variant": "v", "train_seed": 0, "split": "dev", "max_steps": 50,
+                "num_plans": 3, "execute_steps": 4, "eval_seed": seed, "successes": successes,
+                "lengths": [50 if not s else 20 for s in successes], "summary": summarize(records),
+                "decisions": records}
+
+    a = [{"lookahead": [0.1, 1.5, 0.2], "value": [0.0, 1.0, 2.0], "consensus": [1.0, 0.0, 0.0]}]
+    b = [{"lookahead": [0.3, 0.2, 0.1], "value": [3.0, 2.0, 1.0], "consensus": [0.0, 0.0, 1.0]},
+         {"lookahead": [0.5, 0.4, 0.6], "value": [0.0, 0.0, 1.0], "consensus": [0.0, 1.0, 0.0]}]
+    pooled = pool([result(0, a, [True]), result(1, b, [False, False])])
+    assert pooled["summary"] == summarize(a + b) and pooled["summary"]["decisions"] == 3
+    assert pooled["eval_seeds"] == [0, 1] and pooled["episodes"] == 3
+    assert pooled["success_rate"] == pytest.approx(1 / 3) and pooled["lengths"] == [20, 50, 50]
+    assert pooled["per_eval_seed"]["1"] == summarize(b)
+    other = result(1, b, [False, False]) | {"train_seed": 1}
+    with pytest.raises(ValueError, match="train_seed"):
+        pool([result(0, a, [True]), other])
+    with pytest.raises(ValueError, match="no decisions"):
+        pool([{k: v for k, v in result(0, a, [True]).items() if k != "decisions"}])
