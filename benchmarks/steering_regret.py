@@ -150,7 +150,7 @@ def pool(results: list[dict]) -> dict:
     their decisions."""
     if not results:
         raise ValueError("nothing to pool")
-    same = ("manifest", "variant", "train_seed", "split", "max_steps", "num_plans", "execute_steps")
+    same = ("manifest", "variant", "variant_index", "train_seed", "split", "max_steps", "num_plans", "execute_steps")
     for r in results[1:]:
         diff = [k for k in same if r.get(k) != results[0].get(k)]
         if diff:
@@ -183,8 +183,12 @@ def main() -> None:
     ap.add_argument("--out", help="JSON results (default: print the summary only)")
     args = ap.parse_args()
     if args.pool:
+        loaded = [json.loads(Path(f).read_text()) for f in args.pool]
+        for f, r in zip(args.pool, loaded):
+            if "decisions" not in r:
+                raise SystemExit(f"--pool: {f}: no decisions (a run's own --out file holds them, a pooled one does not)")
         try:
-            res = pool([json.loads(Path(f).read_text()) for f in args.pool])
+            res = pool(loaded)
         except ValueError as e:
             raise SystemExit(f"--pool: {e}")
         res["pooled_from"] = [str(f) for f in args.pool]
@@ -199,7 +203,7 @@ def main() -> None:
     runs = [r for r in grid_runs(args.manifest) if r.index == args.variant and r.train_seed == args.train_seed]
     if not runs:
         raise SystemExit(f"{args.manifest}: no grid variant {args.variant} with training seed {args.train_seed}")
-    res = {"manifest": str(args.manifest), "variant": runs[0].variant.label,
+    res = {"manifest": str(args.manifest), "variant": runs[0].variant.label, "variant_index": args.variant,
            **diagnose(runs[0].cfg, args.train_seed, args.episodes, args.eval_seed, args.split, args.observed_value)}
     print(json.dumps({k: v for k, v in res.items() if k != "decisions"}, indent=2))
     if args.out:

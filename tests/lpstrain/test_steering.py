@@ -247,8 +247,8 @@ def test_steering_regret_pools_the_decisions_of_several_evaluation_seeds():
     from benchmarks.steering_regret import pool, summarize
 
     def result(seed, records, successes):
-        return {"manifest": "m.yaml", "variant": "v", "train_seed": 0, "split": "dev", "max_steps": 50,
-                "num_plans": 3, "execute_steps": 4, "eval_seed": seed, "successes": successes,
+        return {"manifest": "m.yaml", "variant": "v", "variant_index": 0, "train_seed": 0, "split": "dev",
+                "max_steps": 50, "num_plans": 3, "execute_steps": 4, "eval_seed": seed, "successes": successes,
                 "lengths": [50 if not s else 20 for s in successes], "summary": summarize(records),
                 "decisions": records}
 
@@ -263,5 +263,7 @@ def test_steering_regret_pools_the_decisions_of_several_evaluation_seeds():
     other = result(1, b, [False, False]) | {"train_seed": 1}
     with pytest.raises(ValueError, match="train_seed"):
         pool([result(0, a, [True]), other])
+    with pytest.raises(ValueError, match="variant_index"):  # grid variants may share a label
+        pool([result(0, a, [True]), result(1, b, [False, False]) | {"variant_index": 2}])
     with pytest.raises(ValueError, match="no decisions"):
         pool([{k: v for k, v in result(0, a, [True]).items() if k != "decisions"}])
