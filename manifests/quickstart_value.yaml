@@ -1,10 +1,12 @@
 # How long the quickstart's value trains, on the quickstart's own dev episodes: its policy and
-# world model steered by six values, beside BC, on the 30 paired dev episodes `lps quickstart`
+# world model steered by seven values, beside BC, on the 30 paired dev episodes `lps quickstart`
 # evaluates (3 evaluation seeds x 10, horizon 150):
 # - the value quickstart.yaml trains (20000 steps of 64 windows from a plan bank of 8 policy
 #   plans per window, the four-task grids' setting): the first row, the quickstart's own runs;
 # - the same bank, 15000, 10000, 4000 and 2000 steps (one training run stopped at four points);
-# - the value the quickstart trained before (300 steps of 16 windows, one fresh plan each).
+# - the value the quickstart trained before (300 steps of 16 windows, one fresh plan each);
+# - the quickstart's budget from a bank of 32 plans per window instead of 8 (does the value lose
+#   its ranking of plans by fitting a small fixed bank? benchmarks/results/quickstart_value/).
 #
 #   lps quickstart && lps experiment manifests/quickstart_value.yaml
 #
@@ -136,3 +138,9 @@ grid:
           "value.steps=300", "value.batch_size=16", "value.ckpt_every=100", "value.log_every=25"]
     methods: [lps]
     names: {lps: "LPS, value 300 x 16 (fresh plans)"}
+  - label: "quickstart"
+    set: ["name=quickstart_value_bank32", "stage_dirs.pretrain=runs/quickstart/runs/quickstart/pretrain",
+          "stage_dirs.policy=runs/quickstart/runs/quickstart/policy",
+          "stage_dirs.finetune=runs/quickstart/runs/quickstart/finetune", "value.plan_bank=32"]
+    methods: [lps]
+    names: {lps: "LPS, value 20000 x 64 (bank of 32 plans)"}

@@ -214,7 +214,8 @@ def test_the_can_consensus_grid_evaluates_the_can_table_runs_on_dev_episodes_onl
 def test_the_quickstart_value_grid_steers_the_quickstarts_own_runs_on_dev_episodes():
     """quickstart_value.yaml compares value budgets on the quickstart's dev episodes: its first
     row is the configuration `lps quickstart` trains (store and runs where the quickstart puts
-    them), the others steer the quickstart's policy and world model with shorter values, and
+    them), the others steer the quickstart's policy and world model with shorter values (and one
+    from a larger plan bank), and
     its store_recipe collects what the quickstart collects."""
     from lpstrain.quickstart import QuickstartData
 
@@ -235,7 +236,8 @@ def test_the_quickstart_value_grid_steers_the_quickstarts_own_runs_on_dev_episod
         assert (cfg.value.units, cfg.value.horizon, cfg.value.mode) == (quick.value.units, quick.value.horizon, "lps")
     assert rows[0].run_dir("value") == quick.run_dir("value")
     assert len({str(cfg.run_dir("value")) for cfg in rows}) == len(rows)
-    assert [(cfg.value.plan_bank, cfg.value.steps) for cfg in rows[1:]] == [(8, 15000), (8, 10000), (8, 4000), (8, 2000), (0, 300)]
+    assert [(cfg.value.plan_bank, cfg.value.steps) for cfg in rows[1:]] == [
+        (8, 15000), (8, 10000), (8, 4000), (8, 2000), (0, 300), (32, 20000)]
     data = QuickstartData()
     collected = {(c.robot, c.episodes, c.image_size, tuple(c.cameras), c.seed) for c in grid.store_recipe.collect}
     assert collected == {(r, n, data.image_size, data.cameras, quick.seed) for r, n in
