@@ -132,6 +132,7 @@ def experiment(
     force: bool = typer.Option(False, "--force", help=FORCE_HELP),
     finished: bool = typer.Option(False, "--finished", help="Train and evaluate nothing: write the table of the (variant, training seed) runs whose test evaluation has finished to runs/<experiment>/experiment_partial/ (e.g. while the grid runs on), listing what has not."),
     jobs: int = typer.Option(1, "--jobs", "-j", help="Chains of runs trained and evaluated side by side, each in its own process with its share of the cores (runs sharing a policy or world model, e.g. LPS* and LPS-sim* of one demo count and training seed, form one chain and run one after another; the shared pretraining trains first). Each chain's output goes to runs/<experiment>/experiment/logs/chain<k>.log. The table is the same as with one job."),
+    variant: list[int] = typer.Option(None, "--variant", help="Train and evaluate only this grid variant (its position in the manifest's grid, from 0; repeat for several), e.g. the 50-demo rows first. The table is then that of every finished run, written to runs/<experiment>/experiment_partial/ as --finished writes it."),
 ) -> None:
     """Run a grid of variants under the evaluation protocol and write one results table to
     runs/<experiment>/experiment/: build what the store is missing (the manifest's store_recipe),
@@ -139,17 +140,20 @@ def experiment(
     unchanged, see `lps train --help`), choose the policy checkpoint on dev episodes, evaluate on
     the test episodes, and report mean ± std over training seeds with paired statistics against BC."""
     # not at the top: start-up time of lps --help (torch)
+    from lpsdata.errors import LpsError
     from lpstrain.experiment import report_finished, run_experiment
     from lpstrain.runs import replace_changed_runs
 
     reject_dashed(args or [], "experiment")
+    if finished and variant:
+        raise LpsError("--finished trains nothing: --variant has no effect with it (the table lists every finished run)")
     if finished:
         out, _ = report_finished(manifest, list(args or []))
         typer.echo((out / "results.md").read_text())
         typer.echo(f"artifacts: {out}")
         return
     with replace_changed_runs() if force else contextlib.nullcontext():
-        out = run_experiment(manifest, list(args or []), jobs=jobs)
+        out = run_experiment(manifest, list(args or []), jobs=jobs, variants=list(variant or []))
     typer.echo((out / "results.md").read_text())
     typer.echo(f"artifacts: {out}")
 

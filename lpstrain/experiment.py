@@ -276,17 +276,31 @@ def run_chains_side_by_side(runs: list[SeedRun], jobs: int, logs: Path, log=prin
     return [results[id(r)] for r in runs]
 
 
+def select_variants(manifest: str | Path, runs: list[SeedRun], variants: list[int]) -> list[SeedRun]:
+    """The runs of the grid variants at positions ``variants`` (from 0, in the manifest's order);
+    an error naming the grid's size for a position it does not have."""
+    size = len({r.index for r in runs})
+    bad = [v for v in variants if not 0 <= v < size]
+    if bad:
+        raise LpsError(f"{manifest}: --variant {bad[0]}: the grid has {size} variants (positions 0-{size - 1})")
+    return [r for r in runs if r.index in set(variants)]
+
+
 def run_experiment(manifest: str | Path, overrides: list[str] | None = None, log=print, jobs: int = 1,
-                   status_every: float = 300.0) -> Path:
+                   status_every: float = 300.0, variants: list[int] | None = None) -> Path:
     """Build the store (its recipe), train and evaluate every (variant, training seed) of the
     grid, write the table to ``<runs_dir>/<name>/experiment/``; returns that directory.
     ``jobs`` > 1 runs independent chains of runs side by side (:func:`run_chains_side_by_side`,
-    a status line per running chain every ``status_every`` seconds)."""
+    a status line per running chain every ``status_every`` seconds). ``variants`` (positions in
+    the grid) trains and evaluates only those; the table is then that of every finished run, as
+    :func:`report_finished` writes it (``experiment_partial/``, the unfinished ones listed)."""
     overrides = list(overrides or [])
     if jobs < 1:
         raise LpsError(f"--jobs must be >= 1, got {jobs}")
     base = load_config(manifest, overrides)
     runs = grid_runs(manifest, overrides)  # every variant resolves before anything runs
+    if variants:
+        runs = select_variants(manifest, runs, variants)
     if base.store_recipe is not None:
         build_store(base, log=log)
     out = Path(base.runs_dir) / base.name / "experiment"
@@ -294,6 +308,8 @@ def run_experiment(manifest: str | Path, overrides: list[str] | None = None, log
         evals = [(r, train_and_evaluate(r)) for r in runs]
     else:
         evals = list(zip(runs, run_chains_side_by_side(runs, jobs, out / "logs", log=log, status_every=status_every)))
+    if variants:
+        return report_finished(manifest, overrides)[0]
     write_experiment(evals, out, manifest=str(manifest), name=base.name, task=base.data.target or "task")
     return out
 

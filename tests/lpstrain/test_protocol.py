@@ -716,3 +716,36 @@ def test_a_long_plot_title_is_wrapped_inside_its_figure():
     assert ax.title.get_text().replace("\n", " ") == title and "\n" in ax.title.get_text()
     assert 0 <= box.x0 and box.x1 <= fig.bbox.width
     plt.close(fig)
+
+
+@pytest.mark.sim
+def test_experiment_of_chosen_variants_trains_only_those(tiny_experiment, tmp_path):
+    """`lps experiment --variant K`: only grid variant K trains and evaluates (here: already
+    finished, so nothing runs); the table is that of every finished run, the others listed as not
+    finished; a position the grid lacks is an error before anything is built or trained."""
+    import os
+    import shutil
+
+    from lpstrain.experiment import run_experiment
+
+    root, _, _, _ = tiny_experiment
+    for d in ("runs", "data"):
+        shutil.copytree(root / d, tmp_path / d, symlinks=True)
+    manifest = tmp_path / "tiny_full.yaml"  # both variants; the fixture trained only the first
+    manifest.write_text(TINY.read_text())
+    evals = sorted((tmp_path / "runs").rglob("per_seed/*.json"))
+    before = {p: p.stat().st_mtime_ns for p in evals}
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        with pytest.raises(LpsError, match="--variant 2: the grid has 2 variants"):
+            run_experiment(manifest, log=lambda _: None, variants=[2])
+        out = run_experiment(manifest, log=lambda _: None, variants=[0])
+    finally:
+        os.chdir(cwd)
+    assert out.name == "experiment_partial"
+    doc = json.loads((tmp_path / out / "results.json").read_text())
+    assert [r["method"] for r in doc["rows"]] == ["bc", "lps"] and doc["rows"][0]["train_seeds"] == [0, 1]
+    assert len(doc["not_finished"]) == 2 and all("lift_protocol_tiny_2_scratch" in x for x in doc["not_finished"])
+    assert not (tmp_path / "runs" / "lift_protocol_tiny_2_scratch").exists()  # the other variant: untouched
+    assert {p: p.stat().st_mtime_ns for p in evals} == before  # nothing evaluated again
