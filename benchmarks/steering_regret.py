@@ -144,23 +144,24 @@ def diagnose(cfg, train_seed: int, episodes: int, eval_seed: int, split: str = "
             "summary": summarize(records), "decisions": records}
 
 
-def pool(results: list[dict]) -> dict:
+def pool(results: list[dict], names: list[str] | None = None) -> dict:
     """One result from the ``--out`` results of several evaluation seeds (or splits' episodes)
     of one (manifest, variant, training seed): their episodes side by side and the summary of all
-    their decisions."""
+    their decisions. ``names`` (e.g. their files) name them in errors."""
     if not results:
         raise ValueError("nothing to pool")
+    names = names or [f"eval seed {r.get('eval_seed')}" for r in results]
     same = ("manifest", "variant", "variant_index", "train_seed", "split", "max_steps", "num_plans", "execute_steps")
     for r in results[1:]:
         diff = [k for k in same if r.get(k) != results[0].get(k)]
         if diff:
             raise ValueError(f"results of different runs cannot be pooled: they differ in {', '.join(diff)}")
-    for r in results:
+    for name, r in zip(names, results):
         if "decisions" not in r:
-            raise ValueError(f"eval seed {r.get('eval_seed')}: no decisions (only an --out file holds them)")
+            raise ValueError(f"{name}: no decisions (a run's own --out file holds them, a pooled one does not)")
     records = [d for r in results for d in r["decisions"]]
     successes = [s for r in results for s in r["successes"]]
-    return {**{k: results[0][k] for k in same}, "eval_seeds": [r["eval_seed"] for r in results],
+    return {**{k: results[0].get(k) for k in same}, "eval_seeds": [r["eval_seed"] for r in results],
             "episodes": len(successes), "success_rate": float(np.mean(successes)), "successes": successes,
             "lengths": [n for r in results for n in r["lengths"]], "summary": summarize(records),
             "per_eval_seed": {str(r["eval_seed"]): r["summary"] for r in results}}
@@ -183,19 +184,13 @@ def main() -> None:
     ap.add_argument("--out", help="JSON results (default: print the summary only)")
     args = ap.parse_args()
     if args.pool:
-        loaded = [json.loads(Path(f).read_text()) for f in args.pool]
-        for f, r in zip(args.pool, loaded):
-            if "decisions" not in r:
-                raise SystemExit(f"--pool: {f}: no decisions (a run's own --out file holds them, a pooled one does not)")
         try:
-            res = pool(loaded)
+            res = pool([json.loads(Path(f).read_text()) for f in args.pool], names=args.pool)
         except ValueError as e:
             raise SystemExit(f"--pool: {e}")
         res["pooled_from"] = [str(f) for f in args.pool]
         print(json.dumps({k: v for k, v in res.items() if k != "per_eval_seed"}, indent=2))
-        if args.out:
-            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.out).write_text(json.dumps(res, indent=2))
+        _write(res, args.out)
         return
     if args.manifest is None or args.train_seed is None:
         ap.error("a manifest and --train-seed are needed (or --pool)")
@@ -206,9 +201,13 @@ def main() -> None:
     res = {"manifest": str(args.manifest), "variant": runs[0].variant.label, "variant_index": args.variant,
            **diagnose(runs[0].cfg, args.train_seed, args.episodes, args.eval_seed, args.split, args.observed_value)}
     print(json.dumps({k: v for k, v in res.items() if k != "decisions"}, indent=2))
-    if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(res, indent=2))
+    _write(res, args.out)
+
+
+def _write(res: dict, out: str | None) -> None:
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(json.dumps(res, indent=2))
 
 
 if __name__ == "__main__":

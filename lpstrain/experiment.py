@@ -283,7 +283,8 @@ def select_variants(manifest: str | Path, runs: list[SeedRun], variants: list[in
     bad = [v for v in variants if not 0 <= v < size]
     if bad:
         raise LpsError(f"{manifest}: --variant {bad[0]}: the grid has {size} variants (positions 0-{size - 1})")
-    return [r for r in runs if r.index in set(variants)]
+    keep = set(variants)
+    return [r for r in runs if r.index in keep]
 
 
 def run_experiment(manifest: str | Path, overrides: list[str] | None = None, log=print, jobs: int = 1,
